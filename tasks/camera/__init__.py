@@ -1,0 +1,1 @@
+"""Camera models shared by the synthetic corpus and the extraction stage."""
