@@ -1,0 +1,1 @@
+"""Subcommands of the egolake CLI, one module each."""

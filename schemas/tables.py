@@ -1,0 +1,217 @@
+"""The lake's table contract. Column names and meanings follow ../shared/DESIGN.md; columns may be added, never
+renamed. Bump SCHEMA_VERSION on any change: it is stamped into every data file and ledger record."""
+from __future__ import annotations
+
+import pyarrow as pa
+
+from egolake.errors import SchemaError
+
+SCHEMA_VERSION = 1
+
+string, f64, i32, i64 = pa.string(), pa.float64(), pa.int32(), pa.int64()
+UTC_TIME = pa.timestamp("us", tz="UTC")
+
+
+def vec(n: int) -> pa.DataType:
+    return pa.list_(f64, n)
+
+
+def series(n: int) -> pa.DataType:
+    """One fixed-size vector per frame."""
+    return pa.list_(vec(n))
+
+
+def field(name: str, type_: pa.DataType, nullable: bool = True) -> pa.Field:
+    return pa.field(name, type_, nullable=nullable)
+
+
+INTRINSICS = pa.struct(
+    [field("fx", f64), field("fy", f64), field("cx", f64), field("cy", f64), field("model", string),
+     field("params", pa.list_(f64))]
+)
+
+CLIPS = pa.schema(
+    [
+        field("clip_id", string, False),
+        field("dataset", string, False),
+        field("video_id", string, False),
+        field("video_uri", string, False),
+        field("annotation_uid", string),
+        field("narration", string),
+        field("verb", string),
+        field("object", string),
+        field("instruction", string),
+        field("t_narration", f64),
+        field("t_start", f64),
+        field("t_end", f64),
+        field("fps", f64),
+        field("width", i32),
+        field("height", i32),
+        field("intrinsics", INTRINSICS),
+        field("shard", i32, False),
+    ]
+)
+
+DIAGNOSTICS = pa.struct(
+    [
+        field("tracked_points", pa.list_(i32)),
+        field("registration_fitness", pa.list_(f64)),
+        field("registration_rmse", pa.list_(f64)),
+    ]
+)
+
+TRAJECTORIES = pa.schema(
+    [
+        field("clip_id", string, False),
+        field("dataset", string, False),
+        field("status", string, False),  # 'ok' | 'failed'
+        field("error", string),
+        field("timestamps", pa.list_(f64)),
+        field("positions", series(3)),
+        field("quaternions", series(4)),  # x, y, z, w; identity at frame 0
+        field("object_track_2d", series(2)),
+        field("background_track_2d", series(2)),
+        field("diagnostics", DIAGNOSTICS),
+        field("extractor_version", string, False),
+        field("backends", pa.map_(string, string)),
+    ]
+)
+
+EPISODES = pa.schema(
+    [
+        field("episode_id", string, False),
+        field("clip_id", string, False),
+        field("dataset", string, False),
+        field("verb", string),
+        field("object", string),
+        field("instruction", string),
+        field("num_frames", i32, False),
+        field("fps", f64),
+        field("travel_distance", f64),
+        field("bgts", f64),
+        field("kept", pa.bool_(), False),
+        field("reject_reason", string),
+        field("timestamps", pa.list_(f64)),
+        field("positions_smoothed", series(3)),
+        field("rot6d", series(6)),
+        field("state", series(9)),
+        field("action", series(9)),
+    ]
+)
+
+EVAL_RESULTS = pa.schema(
+    [
+        field("run_id", string, False),
+        field("policy", string, False),
+        field("task", string, False),
+        field("instruction", string),
+        field("rollout", i32, False),
+        field("seed", i64),
+        field("score", f64, False),
+        field("grasped", pa.bool_()),
+        field("placed", pa.bool_()),
+        field("wrong_object", pa.bool_()),
+        field("wrong_container", pa.bool_()),
+        field("steps", i32),
+    ]
+)
+
+# One record per shard attempt: what "rerun failed shards" reads.
+LEDGER = pa.schema(
+    [
+        field("run_id", string, False),
+        field("flow_run_id", string),
+        field("stage", string, False),
+        field("dataset", string, False),
+        field("shard", i32, False),
+        field("part", string, False),
+        field("attempt", i32, False),
+        field("status", string, False),  # 'succeeded' | 'failed'
+        field("error_type", string),
+        field("error_message", string),
+        field("started_at", UTC_TIME),
+        field("finished_at", UTC_TIME),
+        field("duration_s", f64),
+        field("rows_in", i64),
+        field("rows_out", i64),
+        field("input_fingerprint", string),
+        field("code_version", string),
+        field("params_version", string),
+        field("schema_version", i32),
+        field("tables", pa.list_(string)),
+        field("files", pa.list_(string)),
+        field("videos", pa.map_(string, string)),  # video id -> fingerprint covered by this attempt
+        field("timings", pa.map_(string, f64)),
+        field("host", string),
+        field("pid", i32),
+        field("manifest", string),
+    ]
+)
+
+RUNS = pa.schema(
+    [
+        field("run_id", string, False),
+        field("flow", string, False),
+        field("flow_run_id", string),
+        field("status", string, False),  # 'running' | 'succeeded' | 'failed'
+        field("started_at", UTC_TIME),
+        field("finished_at", UTC_TIME),
+        field("parameters", string),  # JSON
+        field("shards_total", i32),
+        field("shards_failed", i32),
+        field("rows_out", i64),
+        field("code_version", string),
+    ]
+)
+
+TABLES: dict[str, pa.Schema] = {
+    "clips": CLIPS,
+    "trajectories": TRAJECTORIES,
+    "episodes": EPISODES,
+    "eval_results": EVAL_RESULTS,
+}
+
+TABLE_ZONE = {"clips": "bronze", "trajectories": "silver", "episodes": "gold", "eval_results": "gold"}
+
+
+def _schema_of(name: str) -> pa.Schema:
+    schema = {**TABLES, "ledger": LEDGER, "runs": RUNS}.get(name)
+    if schema is None:
+        raise SchemaError(f"unknown table '{name}'; known tables: {', '.join(sorted(TABLES))}")
+    return schema
+
+
+def validate(name: str, table: pa.Table) -> pa.Table:
+    """Return `table` with the declared column order, or raise SchemaError naming the table and the column.
+
+    Types must match exactly (no silent casts: a float where an int is declared is a producer bug), every declared
+    column must be present, no undeclared column may appear, and non-nullable columns hold no nulls.
+    """
+    schema = _schema_of(name)
+    present = set(table.column_names)
+    for f in schema:
+        if f.name not in present:
+            raise SchemaError(f"table '{name}': missing column '{f.name}' (expected {f.type})")
+        actual = table.schema.field(f.name).type
+        if not actual.equals(f.type):
+            raise SchemaError(f"table '{name}': column '{f.name}' has type {actual}, expected {f.type}")
+        if not f.nullable and table.column(f.name).null_count:
+            raise SchemaError(f"table '{name}': column '{f.name}' is not nullable but has {table.column(f.name).null_count} nulls")
+    extra = present - set(schema.names)
+    if extra:
+        raise SchemaError(f"table '{name}': undeclared column(s) {sorted(extra)}; add them to schemas/tables.py first")
+    return table.select(schema.names).cast(schema)
+
+
+def empty_table(name: str) -> pa.Table:
+    return _schema_of(name).empty_table()
+
+
+def from_rows(name: str, rows: list[dict]) -> pa.Table:
+    """Build a validated table from Python dicts (convenient for small per-shard outputs)."""
+    schema = _schema_of(name)
+    try:
+        table = pa.Table.from_pylist(rows, schema=schema)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError) as exc:
+        raise SchemaError(f"table '{name}': rows do not match the schema: {exc}") from exc
+    return validate(name, table)
