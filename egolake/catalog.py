@@ -93,7 +93,10 @@ def refresh(lake: Lake) -> Path:
     except duckdb.Error as exc:
         con.close()
         tmp.unlink(missing_ok=True)
-        raise LakeError(f"cannot build the catalog of {lake.url}: {exc}") from exc
+        raise LakeError(
+            f"cannot build the catalog of {lake.url}: {exc}\nA committed file is unreadable: rerun its shard, "
+            f"or restore the file from a backup."
+        ) from exc
     con.close()
     os.replace(tmp, target)
     if not lake.is_local:

@@ -1,0 +1,30 @@
+"""A corrupt Parquet file in the lake gives an error that names the file, through the lake and the catalog."""
+import pytest
+
+from egolake import catalog, sample_rows
+from egolake.errors import LakeError
+
+
+def test_corrupt_committed_file_is_named(lake):
+    with lake.attempt(stage="curate", dataset="hdepic", shard=2, run_id="r") as att:
+        rel = att.write("episodes", sample_rows.episodes(20, dataset="hdepic", seed=0))
+    path = f"{lake.root}/{rel}"
+    with open(path, "r+b") as fh:
+        fh.seek(0)
+        fh.write(b"\x00" * 64)
+        fh.truncate(200)
+    with pytest.raises(LakeError, match=rel.replace(".", r"\.")):
+        lake.read_table("episodes")
+    # the catalog reads every committed file's footer when it builds its views, so it refuses to build
+    with pytest.raises(LakeError, match="cannot build the catalog(.|\n)*" + rel.replace(".", r"\.")):
+        catalog.connect(lake)
+
+
+def test_corrupt_manifest_is_named(lake):
+    with lake.attempt(stage="curate", dataset="hdepic", shard=2, run_id="r"):
+        pass
+    (record,) = lake.manifests()
+    with open(record["manifest"], "w") as fh:
+        fh.write("{not json")
+    with pytest.raises(LakeError, match="corrupt ledger manifest .*hdepic/shard=2/0.a000001"):
+        lake.manifests()

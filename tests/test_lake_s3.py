@@ -1,0 +1,57 @@
+"""The lake on s3:// through s3fs, against a local S3-compatible server (moto's standalone server on loopback)."""
+import socket
+
+import pytest
+
+from egolake import catalog, sample_rows
+from egolake.lake import Lake
+
+CREDENTIALS = {"key": "testing", "secret": "testing"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3_endpoint():
+    from moto.server import ThreadedMotoServer
+
+    port = _free_port()
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=port)
+    server.start()
+    endpoint = f"http://127.0.0.1:{port}"
+    import boto3
+
+    boto3.client("s3", endpoint_url=endpoint, aws_access_key_id="testing", aws_secret_access_key="testing",
+                 region_name="us-east-1").create_bucket(Bucket="egolake-test")
+    yield endpoint
+    server.stop()
+
+
+def test_s3_round_trip(s3_endpoint, monkeypatch, tmp_path):
+    monkeypatch.setenv("EGOLAKE_CACHE", str(tmp_path / "cache"))
+    options = {**CREDENTIALS, "endpoint_url": s3_endpoint, "skip_instance_cache": True}
+    lake = Lake("s3://egolake-test/lakes/one", storage_options=options)
+    assert lake.url == "s3://egolake-test/lakes/one"
+    first = sample_rows.episodes(25, dataset="nymeria", seed=1)
+    for attempt_seed in (1, 1):  # the same shard twice: the second supersedes the first
+        with lake.attempt(stage="curate", dataset="nymeria", shard=4, run_id=f"r{attempt_seed}") as att:
+            att.write("episodes", sample_rows.episodes(25, dataset="nymeria", seed=attempt_seed))
+    assert att.files[0]["path"].startswith("gold/episodes/dataset=nymeria/shard=4/")
+
+    # a fresh client (no shared caches) sees exactly the committed rows
+    reader = Lake("s3://egolake-test/lakes/one", storage_options=options)
+    table = reader.read_table("episodes")
+    assert table.num_rows == 25
+    assert table.column("bgts").to_pylist() == first.column("bgts").to_pylist()
+    assert sorted(m["attempt"] for m in reader.manifests()) == [1, 2]
+
+    with catalog.connect(reader) as con:
+        assert con.execute("SELECT count(*), count(DISTINCT episode_id) FROM episodes").fetchone() == (25, 25)
+        assert con.execute("SELECT count(*) FROM shards WHERE status = 'succeeded'").fetchone()[0] == 2
+    assert reader.fs.exists("egolake-test/lakes/one/catalog.duckdb")
+    assert reader.gc(orphan_grace_s=0) == {"superseded": 1, "orphaned": 0}
+    assert reader.read_table("episodes").num_rows == 25
