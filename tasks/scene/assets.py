@@ -43,7 +43,8 @@ OBJECTS: dict[str, ObjectSpec] = {
         ObjectSpec("carrot", "capsule", (0.016, 0.06), (0.95, 0.45, 0.08), mass=0.06),
         ObjectSpec("onion", "ellipsoid", (0.03, 0.03, 0.028), (0.80, 0.62, 0.35), mass=0.12),
         ObjectSpec("pot", "container", (0.085, 0.09, 0.008), (0.35, 0.35, 0.38), mass=0.9),
-        ObjectSpec("bowl", "container", (0.075, 0.05, 0.006), (0.90, 0.90, 0.85), mass=0.3),
+        # inner diameter 17.6 cm, so that the 15.2 cm carrot lies flat inside (robot evaluation: carrot-bowl)
+        ObjectSpec("bowl", "container", (0.088, 0.05, 0.006), (0.90, 0.90, 0.85), mass=0.3),
         ObjectSpec("cup", "container", (0.035, 0.09, 0.004), (0.20, 0.45, 0.80), mass=0.15),
         ObjectSpec("knife", "box", (0.09, 0.012, 0.006), (0.75, 0.75, 0.78), mass=0.08),
         ObjectSpec("cutting board", "box", (0.16, 0.11, 0.01), (0.72, 0.52, 0.30), texture="checker", mass=0.6),

@@ -1,0 +1,88 @@
+"""Evaluation results: the `eval_results` lake table, per-task summaries (mean score with standard error), a
+markdown table, and a bar chart like the paper's Figure 4 (tasks on the x axis, one bar per policy, error bars)."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from schemas import from_rows
+from tasks.evaluate.rollout import RolloutResult
+from tasks.evaluate.task import TASKS_BY_NAME
+
+OVERALL = "Average"
+
+
+def results_table(run_id: str, policy: str, results: list[RolloutResult]) -> pa.Table:
+    return from_rows("eval_results", [{"run_id": run_id, "policy": policy, **asdict(r)} for r in results])
+
+
+@dataclass(frozen=True)
+class Summary:
+    task: str
+    rollouts: int
+    mean: float
+    stderr: float  # standard error of the mean score (sample std / sqrt(n)); 0 for a single rollout
+    grasp_rate: float
+    place_rate: float
+
+
+def _summary(task: str, table: pa.Table) -> Summary:
+    scores = np.asarray(table.column("score").to_pylist(), dtype=float)
+    n = len(scores)
+    stderr = float(scores.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    placed = np.asarray(table.column("placed").to_pylist(), dtype=bool) & np.asarray(
+        table.column("grasped").to_pylist(), dtype=bool)
+    return Summary(task, n, float(scores.mean()) if n else float("nan"), stderr,
+                   float(np.mean(table.column("grasped").to_pylist())) if n else float("nan"),
+                   float(placed.mean()) if n else float("nan"))
+
+
+def summarize(table: pa.Table) -> list[Summary]:
+    """One summary per task present (in the paper's task order), then the overall one pooled over all rollouts."""
+    tasks = [t for t in TASKS_BY_NAME if t in set(table.column("task").to_pylist())]
+    task_col = np.asarray(table.column("task").to_pylist())
+    rows = [_summary(t, table.filter(pa.array(task_col == t))) for t in tasks]
+    return rows + [_summary(OVERALL, table)]
+
+
+def markdown_table(policy: str, summaries: list[Summary]) -> str:
+    lines = [
+        "| policy | task | rollouts | score (mean ± s.e.) | grasped | placed |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for s in summaries:
+        task = f"**{s.task}**" if s.task == OVERALL else s.task
+        lines.append(
+            f"| {policy} | {task} | {s.rollouts} | {100 * s.mean:.1f} ± {100 * s.stderr:.1f} % "
+            f"| {100 * s.grasp_rate:.1f} % | {100 * s.place_rate:.1f} % |"
+        )
+    return "\n".join(lines)
+
+
+def bar_chart(by_policy: dict[str, list[Summary]], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [s.task for s in next(iter(by_policy.values()))]
+    x = np.arange(len(labels))
+    width = 0.8 / len(by_policy)
+    fig, ax = plt.subplots(figsize=(1.6 * len(labels) + 1.5, 3.6), dpi=150)
+    for k, (policy, summaries) in enumerate(by_policy.items()):
+        means = [100 * s.mean for s in summaries]
+        errors = [100 * s.stderr for s in summaries]
+        bars = ax.bar(x + (k - (len(by_policy) - 1) / 2) * width, means, width, yerr=errors, capsize=3, label=policy)
+        ax.bar_label(bars, fmt="%.1f", fontsize=7, padding=2)
+    ax.set_xticks(x, [label.replace("-", "–") for label in labels])
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 110)
+    ax.set_title("Pick-and-place in simulation: mean score with standard error")
+    ax.legend(fontsize=8, frameon=False)
+    ax.spines[["top", "right"]].set_visible(False)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

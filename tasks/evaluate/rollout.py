@@ -1,0 +1,136 @@
+"""Rollouts of a policy on the tasks, in this process or spread over worker processes.
+
+Each rollout's seed derives from (run seed, task, rollout index) alone, so results do not depend on the number of
+workers or on scheduling. Workers are spawned (not forked): MuJoCo rendering contexts do not survive a fork.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+
+import numpy as np
+
+from tasks.evaluate.task import TASKS_BY_NAME
+
+VIDEO_SIZE = 320
+
+
+@dataclass(frozen=True)
+class RolloutSpec:
+    task: str
+    rollout: int
+    seed: int
+    video_path: str | None = None
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    task: str
+    instruction: str
+    rollout: int
+    seed: int
+    score: float
+    grasped: bool
+    placed: bool
+    wrong_object: bool
+    wrong_container: bool
+    steps: int
+
+
+def rollout_seed(run_seed: int, task_name: str, rollout: int) -> int:
+    task_index = list(TASKS_BY_NAME).index(task_name)
+    return int(np.random.SeedSequence([run_seed, task_index, rollout]).generate_state(1, dtype=np.uint32)[0])
+
+
+def plan_rollouts(task_names: Iterable[str], rollouts: int, run_seed: int, video_dir: str | None = None,
+                  videos_per_task: int = 1) -> list[RolloutSpec]:
+    specs = []
+    for name in task_names:
+        for i in range(rollouts):
+            video = os.path.join(video_dir, f"{name}_{i:04d}.mp4") if video_dir and i < videos_per_task else None
+            specs.append(RolloutSpec(name, i, rollout_seed(run_seed, name, i), video))
+    return specs
+
+
+class RolloutRunner:
+    """Holds one policy and one env per task (built on first use), and runs rollouts with them."""
+
+    def __init__(self, policy_name: str, policy_options: dict[str, str] | None = None):
+        from tasks.evaluate.policies import make_policy
+
+        self.policy = make_policy(policy_name, policy_options)
+        self.envs: dict[tuple[str, bool], object] = {}
+
+    def _env(self, task: str, render: bool):
+        from tasks.evaluate.env import PickPlaceEnv
+
+        key = (task, render)
+        if key not in self.envs:
+            self.envs[key] = PickPlaceEnv(TASKS_BY_NAME[task], render_observations=render)
+        return self.envs[key]
+
+    def run(self, spec: RolloutSpec) -> RolloutResult:
+        env = self._env(spec.task, self.policy.needs_images)
+        observation, info = env.reset(seed=spec.seed)
+        self.policy.reset(env, spec.seed)
+        frames = [env.render("image", VIDEO_SIZE)] if spec.video_path else None
+        done = False
+        while not done:
+            chunk = np.asarray(self.policy.act(observation, env.task.instruction), dtype=np.float32).reshape(-1, 7)
+            for action in chunk:
+                observation, _, terminated, truncated, info = env.step(action)
+                if frames is not None:
+                    frames.append(env.render("image", VIDEO_SIZE))
+                done = terminated or truncated
+                if done:
+                    break
+        if frames is not None:
+            from tasks.evaluate.video import write_mp4
+
+            write_mp4(spec.video_path, frames, fps=env.metadata["render_fps"])
+        return RolloutResult(
+            task=spec.task, instruction=env.task.instruction, rollout=spec.rollout, seed=spec.seed,
+            score=float(info["score"]), grasped=bool(info["grasped"]), placed=bool(info["placed"]),
+            wrong_object=bool(info["wrong_object"]), wrong_container=bool(info["wrong_container"]),
+            steps=int(info["steps"]),
+        )
+
+
+_worker_runner: RolloutRunner | None = None
+
+
+def _init_worker(policy_name: str, policy_options: dict[str, str] | None) -> None:
+    global _worker_runner
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    _worker_runner = RolloutRunner(policy_name, policy_options)
+
+
+def _run_in_worker(spec: RolloutSpec) -> RolloutResult:
+    assert _worker_runner is not None, "worker initializer did not run"
+    return _worker_runner.run(spec)
+
+
+def run_rollouts(policy_name: str, specs: list[RolloutSpec], *, workers: int = 1,
+                 policy_options: dict[str, str] | None = None,
+                 on_result: Callable[[RolloutResult], None] | None = None) -> list[RolloutResult]:
+    """All rollouts of `specs`, returned in spec order whatever the number of workers."""
+    results: dict[int, RolloutResult] = {}
+    if workers <= 1:
+        runner = RolloutRunner(policy_name, policy_options)
+        for i, spec in enumerate(specs):
+            results[i] = runner.run(spec)
+            if on_result:
+                on_result(results[i])
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                                 initargs=(policy_name, policy_options)) as pool:
+            futures = {pool.submit(_run_in_worker, spec): i for i, spec in enumerate(specs)}
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                if on_result:
+                    on_result(results[futures[future]])
+    return [results[i] for i in range(len(specs))]
