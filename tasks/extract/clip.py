@@ -1,0 +1,64 @@
+"""The per-clip input of extraction: decoded frames of the action window and what the dataset ships beside them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of the (already undistorted) frames, pixels; pixel (0, 0) is centred at 0.0."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class ClipInput:
+    """One action window. Frame 0 is the action's start frame: every output is expressed in its camera frame.
+
+    frames: (T, H, W, 3) uint8 RGB. timestamps: (T,) seconds. depth: (T, H, W) float32 metres, 0 or non-finite where
+    unknown (needed by the `sensor` depth backend). masks: (T, H, W) bool masks of the manipulated object (needed by
+    the `oracle` segmenter). world_from_camera: (T, 4, 4) camera poses, OpenCV camera axes (needed by `slam`).
+    """
+
+    clip_id: str
+    object_name: str
+    frames: np.ndarray
+    timestamps: np.ndarray
+    intrinsics: Intrinsics
+    depth: np.ndarray | None = None
+    masks: np.ndarray | None = None
+    world_from_camera: np.ndarray | None = None
+    dataset: str = ""
+
+    def __post_init__(self):
+        frames = np.asarray(self.frames)
+        if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+            raise ValueError(f"clip {self.clip_id}: frames must be (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
+        num_frames, height, width = frames.shape[:3]
+        if num_frames < 2:
+            raise ValueError(f"clip {self.clip_id}: needs at least 2 frames, got {num_frames}")
+        self.frames = frames
+        self.timestamps = np.asarray(self.timestamps, dtype=np.float64)
+        expected = {"timestamps": (num_frames,), "depth": (num_frames, height, width),
+                    "masks": (num_frames, height, width), "world_from_camera": (num_frames, 4, 4)}
+        for name, shape in expected.items():
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != shape:
+                raise ValueError(f"clip {self.clip_id}: {name} must have shape {shape}, got {np.shape(value)}")
+
+    @property
+    def num_frames(self) -> int:
+        return self.frames.shape[0]
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(height, width)."""
+        return self.frames.shape[1], self.frames.shape[2]
