@@ -12,6 +12,11 @@ def clip_id(dataset: str, video_id: str, annotation_key: str) -> str:
     return str(uuid.uuid5(NAMESPACE, f"{dataset}/{video_id}/{annotation_key}"))
 
 
+def episode_id(clip_id_: str) -> str:
+    """One clip gives at most one episode; the id differs from the clip id so the two are never confused."""
+    return str(uuid.uuid5(NAMESPACE, f"episode/{clip_id_}"))
+
+
 def shard_of(video_id: str, num_shards: int) -> int:
     """Stable across processes and Python versions (unlike hash()): a video always maps to the same shard."""
     digest = hashlib.sha1(video_id.encode()).digest()

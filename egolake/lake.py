@@ -281,14 +281,18 @@ class Lake:
         units = self._latest([m for m in (manifests or self.manifests()) if m["status"] == "succeeded"])
         return sorted(self.uri(f["path"]) for m in units.values() for f in m["files"] if f["table"] == table)
 
-    def read_table(self, table: str, dataset: str | None = None, columns: list[str] | None = None) -> pa.Table:
-        """All committed rows of `table` (optionally one dataset). A file that cannot be read is an error naming it."""
+    def read_table(self, table: str, dataset: str | None = None, shard: int | None = None,
+                   columns: list[str] | None = None) -> pa.Table:
+        """All committed rows of `table` (optionally of one dataset / shard). A file that cannot be read is an error
+        naming it."""
         from schemas.tables import TABLES
 
         schema = TABLES[table]
         parts = []
         for uri in self.committed_files(table):
             if dataset is not None and f"/dataset={dataset}/" not in uri:
+                continue
+            if shard is not None and f"/shard={shard}/" not in uri:
                 continue
             path = uri if self.is_local else uri.split("://", 1)[1]
             try:

@@ -45,6 +45,8 @@ def episodes(n: int, *, dataset: str, seed: int, frames: int = 3, start: int = 0
         "bgts": pa.array(bgts),
         "kept": pa.array(kept),
         "reject_reason": pa.array(reasons.tolist(), pa.string()),
+        "delta_td": pa.array(np.full(n, 1.0)),
+        "delta_bgts": pa.array(np.full(n, 0.7)),
         "timestamps": pa.ListArray.from_arrays(
             pa.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)),
             pa.array(np.tile(np.arange(frames) / 30.0, n)),

@@ -91,11 +91,23 @@ EPISODES = pa.schema(
         field("bgts", f64),
         field("kept", pa.bool_(), False),
         field("reject_reason", string),
+        field("delta_td", f64),  # the thresholds this row was curated with
+        field("delta_bgts", f64),
         field("timestamps", pa.list_(f64)),
         field("positions_smoothed", series(3)),
         field("rot6d", series(6)),
         field("state", series(9)),
         field("action", series(9)),
+    ]
+)
+
+# Per dataset and feature ('observation.state' | 'action'), over the frames of kept episodes.
+NORM_STATS = pa.schema(
+    [
+        field("dataset", string, False),
+        field("feature", string, False),
+        field("count", i64, False),
+        *(field(name, pa.list_(f64)) for name in ("mean", "std", "min", "max", "q01", "q99")),
     ]
 )
 
@@ -168,10 +180,12 @@ TABLES: dict[str, pa.Schema] = {
     "clips": CLIPS,
     "trajectories": TRAJECTORIES,
     "episodes": EPISODES,
+    "norm_stats": NORM_STATS,
     "eval_results": EVAL_RESULTS,
 }
 
-TABLE_ZONE = {"clips": "bronze", "trajectories": "silver", "episodes": "gold", "eval_results": "gold"}
+TABLE_ZONE = {"clips": "bronze", "trajectories": "silver", "episodes": "gold", "norm_stats": "gold",
+              "eval_results": "gold"}
 
 
 def _schema_of(name: str) -> pa.Schema:
