@@ -1,0 +1,1 @@
+"""Ingestion over the lake: incremental planning of commit units, and the per-unit extraction stage."""

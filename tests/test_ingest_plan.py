@@ -1,0 +1,54 @@
+"""Incremental planning: new videos form new parts, changed videos reprocess their part, unchanged do nothing."""
+from egolake.ids import shard_of
+from tasks.ingest.plan import failed_units, part_key, plan_units
+
+
+def _run(lake, units, fail=()):
+    for u in units:
+        try:
+            with lake.attempt(stage="extract", dataset=u.dataset, shard=u.shard, part=u.part, run_id="r",
+                              videos=u.videos):
+                if u.shard in fail:
+                    raise OSError("corrupt video")
+        except OSError:
+            pass
+
+
+def test_first_run_then_increment_then_change(lake):
+    videos = {f"v{i}": "fp1" for i in range(12)}
+    first = plan_units(lake, "ego4d", videos, num_shards=4)
+    assert {v for u in first for v in u.videos} == set(videos)
+    assert all(shard_of(v, 4) == u.shard for u in first for v in u.videos)
+    assert all(u.reason == "new" for u in first)
+    _run(lake, first)
+    assert plan_units(lake, "ego4d", videos, num_shards=4) == [], "an unchanged source does no work"
+
+    grown = {**videos, "v100": "fp1", "v101": "fp1"}
+    increment = plan_units(lake, "ego4d", grown, num_shards=4)
+    assert {v for u in increment for v in u.videos} == {"v100", "v101"}
+    assert all(u.part not in {f.part for f in first if f.shard == u.shard} for u in increment)
+    assert increment == plan_units(lake, "ego4d", grown, num_shards=4), "deterministic part keys"
+    _run(lake, increment)
+
+    changed = {**grown, "v3": "fp2"}
+    (unit,) = plan_units(lake, "ego4d", changed, num_shards=4)
+    original = next(u for u in first if "v3" in u.videos)
+    assert (unit.shard, unit.part, unit.reason) == (original.shard, original.part, "changed")
+    assert set(unit.videos) == set(original.videos) and unit.videos["v3"] == "fp2"
+
+
+def test_failed_units_wait_for_rerun_unless_input_changes(lake):
+    videos = {f"v{i}": "fp1" for i in range(8)}
+    units = plan_units(lake, "hdepic", videos, num_shards=2)
+    _run(lake, units, fail={1})
+    assert plan_units(lake, "hdepic", videos, num_shards=2) == []
+    (failed,) = failed_units(lake)
+    assert failed["shard"] == 1 and failed["status"] == "failed"
+    repaired_video = next(v for v in failed["videos"])
+    (replanned,) = plan_units(lake, "hdepic", {**videos, repaired_video: "fp2"}, num_shards=2)
+    assert (replanned.shard, replanned.part, replanned.reason) == (1, failed["part"], "failed")
+    assert failed_units(lake, dataset="ego4d") == [] and failed_units(lake, run_id="other") == []
+
+
+def test_part_key_is_order_independent():
+    assert part_key(["b", "a"]) == part_key(["a", "b"]) != part_key(["a"])
