@@ -67,9 +67,11 @@ class ScriptedExpert:
         goal, gripper = self._goal()
         pos, mat = self.env.ee_pose()
         dpos = np.clip(goal - pos, -MAX_TRANSLATION, MAX_TRANSLATION)
-        drot = np.clip(rotation_error(rot_z(self.yaw), mat), -MAX_ROTATION, MAX_ROTATION)
         if self.phase not in ("close", "release"):  # hold still while the fingers move
             dpos = dpos + self.rng.normal(0.0, self.noise.action_std * self.noise.scale, 3)
+        # clipped to the action space so that a recorded demo action is exactly the applied one
+        dpos = np.clip(dpos, -MAX_TRANSLATION, MAX_TRANSLATION)
+        drot = np.clip(rotation_error(rot_z(self.yaw), mat), -MAX_ROTATION, MAX_ROTATION)
         if self._arrived(goal - pos, drot):
             self._advance()
         return np.concatenate([dpos, drot, [gripper]]).astype(np.float32)

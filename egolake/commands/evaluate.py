@@ -1,0 +1,132 @@
+"""`egolake evaluate`: roll a policy out on the MuJoCo pick-and-place tasks, commit `eval_results` to the lake and
+write a report; `egolake sim-demos`: record scripted-expert demonstrations as a LeRobotDataset v3.0."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+
+from egolake.cli import add_lake_option
+from egolake.errors import EgolakeError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("evaluate", help="evaluate a policy on the four pick-and-place tasks in MuJoCo")
+    add_lake_option(p)
+    p.add_argument("--policy", required=True, help="registered policy (expert, random) or module:Factory")
+    p.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="keyword option for the policy factory (repeatable), e.g. noise=0.5")
+    p.add_argument("--tasks", default="all", help="'all' or comma-separated names, e.g. carrot-pot,onion-bowl")
+    p.add_argument("--rollouts", type=int, default=200, help="rollouts per task (paper: 200; default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="run seed; each rollout's seed derives from it")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
+    p.add_argument("--video", metavar="DIR", help="record rollouts as MP4 into DIR")
+    p.add_argument("--videos-per-task", type=int, default=1, help="with --video: rollouts recorded per task")
+    p.add_argument("--report", metavar="DIR", help="report folder (default eval_reports/<run id>)")
+    p.set_defaults(func=run)
+
+    d = sub.add_parser("sim-demos", help="record scripted-expert demonstrations as a LeRobotDataset v3.0")
+    d.add_argument("--out", required=True, help="dataset root folder (must not exist unless --overwrite)")
+    d.add_argument("--per-task", type=int, default=25, help="successful episodes per task (paper: 25)")
+    d.add_argument("--tasks", default="all")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--noise", type=float, default=1.0, help="expert noise scale (0 = no noise)")
+    d.add_argument("--repo-id", default="egolake/sim_pick_place", help="LeRobot repo id stored in the metadata")
+    d.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    d.set_defaults(func=run_demos)
+
+
+def _policy_options(pairs: list[str]) -> dict[str, str]:
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise EgolakeError(f"--policy-arg '{pair}': expected KEY=VALUE")
+        options[key] = value
+    return options
+
+
+def _lake_key(text: str) -> str:
+    """A policy name as a lake path component (the lake accepts letters, digits, '_', '-', '.')."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", text).strip("_.-") or "policy"
+
+
+def run(args) -> int:
+    from rich.progress import Progress
+
+    from egolake import catalog
+    from egolake.lake import Lake
+    from tasks.evaluate.report import bar_chart, markdown_table, results_table, summarize
+    from tasks.evaluate.rollout import plan_rollouts, run_rollouts
+    from tasks.evaluate.task import TASKS_BY_NAME, resolve_tasks
+
+    if args.rollouts < 1 or args.workers < 1:
+        raise EgolakeError("--rollouts and --workers must be at least 1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    tasks = resolve_tasks(args.tasks)
+    options = _policy_options(args.policy_arg)
+    from tasks.evaluate.policies import make_policy
+
+    make_policy(args.policy, options)  # fail here, with a clear message, before spawning workers
+    parameters = {"policy": args.policy, "options": options, "tasks": [t.name for t in tasks],
+                  "rollouts": args.rollouts, "seed": args.seed}
+    lake = Lake(args.lake)
+    run_id = lake.start_run("evaluate", {**parameters, "workers": args.workers})
+    specs = plan_rollouts([t.name for t in tasks], args.rollouts, args.seed, args.video, args.videos_per_task)
+    try:
+        with Progress() as progress:
+            bar = progress.add_task(f"{args.policy}: rollouts", total=len(specs))
+            results = run_rollouts(args.policy, specs, workers=args.workers, policy_options=options,
+                                   on_result=lambda _: progress.advance(bar))
+    except BaseException:
+        lake.finish_run(run_id, "failed", shards_total=len(tasks), shards_failed=len(tasks), rows_out=0)
+        raise
+    # One commit unit per task; the part is a fingerprint of the evaluation's parameters, so rerunning the same
+    # evaluation supersedes its rows while other seeds, sizes or policy options keep theirs.
+    part = hashlib.sha1(json.dumps(parameters, sort_keys=True).encode()).hexdigest()[:12]
+    policy_key = _lake_key(args.policy)
+    table = results_table(run_id, args.policy, results)
+    for task in tasks:
+        rows = table.filter(table.column("task").to_numpy(zero_copy_only=False) == task.name)
+        with lake.attempt(stage="evaluate", dataset=policy_key, shard=list(TASKS_BY_NAME).index(task.name),
+                          part=part, run_id=run_id, rows_in=rows.num_rows, params_version=part) as att:
+            att.write("eval_results", rows)
+    lake.finish_run(run_id, "succeeded", shards_total=len(tasks), shards_failed=0, rows_out=table.num_rows)
+    catalog.refresh(lake)
+
+    summaries = summarize(table)
+    report_dir = args.report or os.path.join("eval_reports", run_id)
+    os.makedirs(report_dir, exist_ok=True)
+    markdown = markdown_table(args.policy, summaries)
+    with open(os.path.join(report_dir, "report.md"), "w") as f:
+        f.write(f"# Evaluation {run_id}\n\npolicy `{args.policy}`, seed {args.seed}, "
+                f"{args.rollouts} rollouts per task\n\n{markdown}\n")
+    bar_chart({args.policy: summaries}, os.path.join(report_dir, "scores.png"))
+    print(markdown)
+    print(f"\nrun {run_id}: {table.num_rows} rollouts in table eval_results; report in {report_dir}"
+          + (f"; videos in {args.video}" if args.video else ""))
+    return 0
+
+
+def run_demos(args) -> int:
+    from rich.progress import Progress
+
+    from tasks.evaluate.demos import record_demos
+    from tasks.evaluate.task import resolve_tasks
+
+    if args.per_task < 1:
+        raise EgolakeError("--per-task must be at least 1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    tasks = resolve_tasks(args.tasks)
+    if args.overwrite and os.path.exists(args.out):
+        shutil.rmtree(args.out)
+    with Progress() as progress:
+        bar = progress.add_task("expert demos", total=args.per_task * len(tasks))
+        summary = record_demos(args.out, tasks, args.per_task, args.seed, noise=args.noise, repo_id=args.repo_id,
+                               on_episode=lambda _, ok: progress.advance(bar) if ok else None)
+    for name, kept in summary.episodes.items():
+        print(f"{name}: {kept} episodes kept of {summary.attempts[name]} attempts")
+    print(f"{sum(summary.episodes.values())} episodes, {summary.frames} frames in {summary.root}")
+    return 0
