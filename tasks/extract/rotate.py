@@ -54,7 +54,7 @@ def robust_kabsch(source: np.ndarray, target: np.ndarray, inlier_distance_m: flo
             best, best_count = inliers, int(inliers.sum())
             # Adaptive stop: enough samples that one was all-inlier with 99.9% probability, w = inlier ratio.
             inlier_ratio = best_count / count
-            needed = int(np.ceil(np.log(1e-3) / np.log(max(1.0 - inlier_ratio**3, 1e-12))))
+            needed = int(np.ceil(np.log(1e-3) / np.log(np.clip(1.0 - inlier_ratio**3, 1e-12, 1.0 - 1e-12))))
         done += 1
     if best_count < 3:
         best = np.ones(count, dtype=bool)

@@ -1,0 +1,109 @@
+"""The stage interfaces, the configuration that names one backend per stage, and the registry that builds them.
+
+Build the backends once per worker (learned ones load weights) and pass them to `extract` for every clip."""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from tasks.extract.camera_motion import CameraMotion, ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion
+from tasks.extract.clip import ClipInput
+from tasks.extract.depth import SensorDepth
+from tasks.extract.errors import BackendError
+from tasks.extract.segment import OracleSegmenter
+from tasks.extract.track import KLTParams, KLTTracker, Tracks
+
+
+class DepthEstimator(Protocol):
+    name: str
+
+    def estimate(self, clip: ClipInput) -> np.ndarray:
+        """(T, H, W) float32 metric depth."""
+
+
+class Segmenter(Protocol):
+    name: str
+
+    def segment(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
+        """(H, W) bool mask of the manipulated object on the start frame."""
+
+
+class PointTracker(Protocol):
+    name: str
+
+    def track(self, frames: np.ndarray, points: np.ndarray) -> Tracks:
+        """Follow start-frame points (N, 2) through frames (T, H, W, 3)."""
+
+
+class CameraMotionEstimator(Protocol):
+    name: str
+
+    def estimate(self, clip: ClipInput, depth: np.ndarray, background: np.ndarray, tracks: Tracks) -> CameraMotion:
+        """start_from_camera per frame; `background` (T, H, W) bool marks static pixels, `tracks` background tracks."""
+
+
+@dataclass(frozen=True)
+class PipelineParams:
+    max_object_points: int = 800  # the original's cap on tracked object points
+    max_background_points: int = 400
+    mask_erosion_px: int = 2  # object points keep off the silhouette, where depth mixes object and table
+    background_margin_px: int = 8  # background points and clouds keep this far from the object
+    min_mask_pixels: int = 30
+    min_object_points: int = 10
+    min_kept_fraction: float = 0.5  # the original drops a clip when a frame keeps under half the start points
+    min_background_points: int = 10
+    rotation_inlier_m: float = 0.01  # RANSAC inlier distance of the rigid object fit
+    min_inlier_fraction: float = 0.5
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    """One backend name per stage plus every knob. The defaults run offline on a CPU without weights."""
+
+    segmenter: str = "oracle"
+    depth: str = "sensor"
+    tracker: str = "klt"
+    camera_motion: str = "colored-icp"
+    pipeline: PipelineParams = field(default_factory=PipelineParams)
+    klt: KLTParams = field(default_factory=KLTParams)
+    colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
+
+    def fingerprint(self) -> str:
+        """Stable hash of every setting: the ledger's parameter version."""
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+
+FACTORIES: dict[str, dict[str, Callable[[ExtractConfig], object]]] = {
+    "depth": {"sensor": lambda config: SensorDepth()},
+    "segmenter": {"oracle": lambda config: OracleSegmenter()},
+    "tracker": {"klt": lambda config: KLTTracker(config.klt)},
+    "camera_motion": {"colored-icp": lambda config: ColoredICPCameraMotion(config.colored_icp),
+                      "slam": lambda config: SlamCameraMotion()},
+}
+
+
+@dataclass(frozen=True)
+class Backends:
+    config: ExtractConfig
+    depth: DepthEstimator
+    segmenter: Segmenter
+    tracker: PointTracker
+    camera_motion: CameraMotionEstimator
+
+    def names(self) -> dict[str, str]:
+        return {"depth": self.config.depth, "segmenter": self.config.segmenter, "tracker": self.config.tracker,
+                "camera_motion": self.config.camera_motion, "rotation": "kabsch-ransac"}
+
+
+def build_backends(config: ExtractConfig = ExtractConfig()) -> Backends:
+    built = {}
+    for stage, factories in FACTORIES.items():
+        name = getattr(config, stage)
+        if name not in factories:
+            raise BackendError(f"unknown {stage} backend {name!r}; known: {', '.join(sorted(factories))}")
+        built[stage] = factories[name](config)
+    return Backends(config=config, **built)

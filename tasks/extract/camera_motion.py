@@ -1,0 +1,149 @@
+"""Stage 3: camera-motion removal. Each backend returns start_from_camera[t], the rigid transform taking frame t's
+camera coordinates into the start frame's (identity at t = 0), so that object points of every frame can be compared
+in one coordinate system regardless of the wearer's head motion."""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from tasks.extract.clip import ClipInput, Intrinsics
+from tasks.extract.errors import MissingInputError, RegistrationError
+from tasks.extract.geometry import backproject, sample_depth
+from tasks.extract.rotate import robust_kabsch
+from tasks.extract.track import Tracks
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    start_from_camera: np.ndarray  # (T, 4, 4)
+    fitness: np.ndarray  # (T,) registration fitness, NaN where the backend does not register (slam)
+    rmse: np.ndarray  # (T,) inlier RMSE in metres, NaN likewise
+
+
+class SlamCameraMotion:
+    """Relative poses from a closed-loop trajectory shipped with the dataset (Aria MPS):
+    start_from_camera[t] = inverse(world_from_camera[0]) @ world_from_camera[t]."""
+
+    name = "slam"
+
+    def estimate(self, clip: ClipInput, depth: np.ndarray, background: np.ndarray, tracks: Tracks) -> CameraMotion:
+        if clip.world_from_camera is None:
+            raise MissingInputError(f"clip {clip.clip_id}: camera motion 'slam' needs world_from_camera poses")
+        poses = np.asarray(clip.world_from_camera, dtype=np.float64)
+        nan = np.full(len(poses), np.nan)
+        return CameraMotion(np.linalg.inv(poses[0]) @ poses, nan, nan.copy())
+
+
+@dataclass(frozen=True)
+class ColoredICPParams:
+    voxel_m: float = 0.01  # the original's 0.1 m suits rooms; tabletop manipulation at < 1 m needs finer
+    # Coarse to fine: the original's 4 cm (30 iterations) captures the motion, then tighter radii refine it, since
+    # at a converged pose the loose radius keeps pairing points across texture and edges and biases the fit.
+    max_correspondence_m: tuple[float, ...] = (0.04, 0.02)
+    iterations: int = 30  # per radius, as the original
+    reference: str = "previous"  # register frame t to t-1 and chain (the paper), or "start" to frame 0 directly
+    min_fitness: float = 0.3  # the original has no floor; below this the pair shares too little to trust
+    min_points: int = 200
+    pixel_stride: int = 1  # lift every n-th pixel: 2 is 3x faster at 320x240 and ~1-2 mm less accurate
+    max_depth_m: float = 5.0  # original
+    init_inlier_m: float = 0.02  # RANSAC inlier distance of the initial guess from tracked background points
+
+
+def point_cloud(rgb: np.ndarray, depth: np.ndarray, region: np.ndarray, intrinsics: Intrinsics,
+                params: ColoredICPParams) -> o3d.geometry.PointCloud:
+    """Coloured cloud of the pixels in `region` with known depth, voxel-downsampled, with normals (colored ICP
+    needs target normals; radius 2 voxels and 30 neighbours as the original)."""
+    stride = params.pixel_stride
+    v, u = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
+    z = depth[v, u]
+    keep = region[v, u] & np.isfinite(z) & (z > 0) & (z < params.max_depth_m)
+    uv = np.stack([u[keep], v[keep]], axis=1).astype(np.float64)
+    cloud = o3d.geometry.PointCloud()
+    cloud.points = o3d.utility.Vector3dVector(backproject(uv, z[keep].astype(np.float64), intrinsics))
+    cloud.colors = o3d.utility.Vector3dVector(rgb[v[keep], u[keep]].astype(np.float64) / 255.0)
+    cloud = cloud.voxel_down_sample(params.voxel_m)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * params.voxel_m, max_nn=30))
+    return cloud
+
+
+def colored_icp(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, init: np.ndarray,
+                params: ColoredICPParams) -> tuple[np.ndarray, float, float]:
+    """Open3D colored ICP (Park et al. 2017) over the radius schedule: target_from_source, fitness (share of source
+    points with a target point within the last radius) and inlier RMSE."""
+    transformation = init
+    for radius in params.max_correspondence_m:
+        try:
+            result = o3d.pipelines.registration.registration_colored_icp(
+                source, target, radius, transformation,
+                o3d.pipelines.registration.TransformationEstimationForColoredICP(),
+                o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
+                                                                  max_iteration=params.iterations))
+        except RuntimeError as exc:  # Open3D raises when no correspondence is left within the radius
+            # Open3D's message is coloured and prefixed with its C++ signature and source line: keep the sentence.
+            message = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().rsplit(": ", 1)[-1]
+            raise RegistrationError(f"colored ICP at radius {radius} m: {message}") from exc
+        transformation = np.asarray(result.transformation)
+    return transformation, float(result.fitness), float(result.inlier_rmse)
+
+
+def initial_guess(tracks: Tracks, depth: np.ndarray, intrinsics: Intrinsics, target: int, source: int,
+                  inlier_m: float) -> np.ndarray | None:
+    """target_from_source from the tracked background points seen in both frames: lift each to 3D with its frame's
+    depth and fit a rigid motion robustly. It stands in for the original's FPFH + RANSAC global registration, at a
+    fraction of the cost, since the tracker already provides the correspondences."""
+    both = tracks.visible[target] & tracks.visible[source]
+    z_target = sample_depth(depth[target], tracks.uv[target, both])
+    z_source = sample_depth(depth[source], tracks.uv[source, both])
+    known = np.isfinite(z_target) & np.isfinite(z_source)
+    if known.sum() < 6:
+        return None
+    fit = robust_kabsch(backproject(tracks.uv[source, both][known], z_source[known], intrinsics),
+                        backproject(tracks.uv[target, both][known], z_target[known], intrinsics), inlier_m)
+    if fit.inliers.sum() < 6:
+        return None
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = fit.rotation, fit.translation
+    return out
+
+
+class ColoredICPCameraMotion:
+    """Colored ICP of each frame's background cloud to the previous frame's (or the start frame's), chained to the
+    start frame: start_from_camera[t] = start_from_camera[t-1] @ previous_from_current."""
+
+    name = "colored-icp"
+
+    def __init__(self, params: ColoredICPParams = ColoredICPParams()):
+        if params.reference not in ("previous", "start"):
+            raise ValueError(f"colored-icp reference must be 'previous' or 'start', got {params.reference!r}")
+        self.params = params
+
+    def estimate(self, clip: ClipInput, depth: np.ndarray, background: np.ndarray, tracks: Tracks) -> CameraMotion:
+        p = self.params
+        num_frames = clip.num_frames
+        start_from_camera = np.tile(np.eye(4), (num_frames, 1, 1))
+        fitness, rmse = np.ones(num_frames), np.zeros(num_frames)
+        clouds = []
+        for t in range(num_frames):
+            cloud = point_cloud(clip.frames[t], depth[t], background[t], clip.intrinsics, p)
+            if len(cloud.points) < p.min_points:
+                raise RegistrationError(f"clip {clip.clip_id}: frame {t} has {len(cloud.points)} background points "
+                                        f"after voxelization, fewer than {p.min_points}")
+            clouds.append(cloud)
+        for t in range(1, num_frames):
+            reference = t - 1 if p.reference == "previous" else 0
+            guess = initial_guess(tracks, depth, clip.intrinsics, reference, t, p.init_inlier_m)
+            if guess is None:  # no usable tracks: start from the previous motion (frame 0) or from rest
+                guess = np.eye(4) if p.reference == "previous" else start_from_camera[t - 1]
+            try:
+                reference_from_camera, fitness[t], rmse[t] = colored_icp(clouds[t], clouds[reference], guess, p)
+            except RegistrationError as exc:
+                raise RegistrationError(f"clip {clip.clip_id}: frame {t} to frame {reference}: {exc}") from exc
+            if fitness[t] < p.min_fitness:
+                raise RegistrationError(f"clip {clip.clip_id}: colored ICP of frame {t} to frame {reference} has "
+                                        f"fitness {fitness[t]:.2f} < {p.min_fitness}")
+            start_from_camera[t] = (start_from_camera[reference] @ reference_from_camera if p.reference == "previous"
+                                    else reference_from_camera)
+        return CameraMotion(start_from_camera, fitness, rmse)

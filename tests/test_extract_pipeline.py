@@ -1,0 +1,94 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from schemas.tables import from_rows
+from tasks.extract import ClipInput, ExtractConfig, build_backends, extract, failed_row
+from tasks.extract.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
+                                  TooFewTrackedPointsError)
+from tasks.extract.geometry import rotation_angle_deg
+from tasks.extract.toy_scene import make_clip
+
+
+@pytest.fixture(scope="module")
+def moving_object_clip():
+    """A box picked up, carried 14 cm and turned 35 degrees while the head sways: 20 frames at 320x240."""
+    return make_clip(num_frames=20, size=(240, 320), seed=0)
+
+
+@pytest.fixture(scope="module")
+def default_extraction(moving_object_clip):
+    return extract(moving_object_clip.clip, build_backends(ExtractConfig()))
+
+
+def _errors(extraction, toy):
+    position = np.linalg.norm(extraction.positions - toy.start_positions, axis=1)
+    rotation = np.array([rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, toy.start_rotations)])
+    return position, rotation
+
+
+def test_default_pipeline_recovers_the_known_trajectory(moving_object_clip, default_extraction):
+    position, rotation = _errors(default_extraction, moving_object_clip)
+    travelled = np.linalg.norm(moving_object_clip.start_positions[-1] - moving_object_clip.start_positions[0])
+    assert travelled > 0.1
+    assert np.median(position) <= 0.01 and np.median(rotation) <= 3.0, (np.median(position), np.median(rotation))
+    # Frame 0 is the centroid of the sampled start points (on the eroded mask), a few mm from the whole visible
+    # surface's centroid that the ground truth uses; the rotation starts at exactly identity.
+    assert position[0] < 0.005 and np.array_equal(default_extraction.rotations[0], np.eye(3))
+    assert (default_extraction.registration_fitness > 0.5).all()
+
+
+def test_slam_camera_motion_gives_the_same_trajectory(moving_object_clip):
+    extraction = extract(moving_object_clip.clip, build_backends(ExtractConfig(camera_motion="slam")))
+    position, rotation = _errors(extraction, moving_object_clip)
+    assert np.median(position) <= 0.01 and np.median(rotation) <= 3.0
+
+
+def test_rows_validate_against_the_trajectories_schema(moving_object_clip, default_extraction):
+    row = default_extraction.row()
+    assert row["quaternions"][0] == [0.0, 0.0, 0.0, 1.0]
+    assert len(row["positions"]) == len(row["timestamps"]) == moving_object_clip.clip.num_frames
+    assert row["backends"]["segmenter"] == "oracle" and row["backends"]["camera_motion"] == "colored-icp"
+    failed = failed_row(moving_object_clip.clip, EmptyMaskError("no mask"), build_backends(ExtractConfig()))
+    table = from_rows("trajectories", [row, failed])
+    assert table.column("status").to_pylist() == ["ok", "failed"]
+    assert table.column("error").to_pylist()[1] == "EmptyMaskError: no mask"
+
+
+def test_tracks_2d_follow_the_object_not_the_background(moving_object_clip, default_extraction):
+    object_step = np.diff(default_extraction.object_track_2d, axis=0)
+    background_step = np.diff(default_extraction.background_track_2d, axis=0)
+    cosine = np.sum(object_step * background_step, axis=1) / (
+        np.linalg.norm(object_step, axis=1) * np.linalg.norm(background_step, axis=1) + 1e-12)
+    assert np.mean(cosine) < 0.7  # BGTS of a really manipulated object stays under the paper's threshold
+    assert np.linalg.norm(default_extraction.object_track_2d[-1] - default_extraction.object_track_2d[0]) > 20
+
+
+@pytest.fixture(scope="module")
+def short_clip():
+    return make_clip(num_frames=5, size=(120, 160), seed=1).clip
+
+
+def test_empty_mask_is_an_empty_mask_error(short_clip):
+    clip = dataclasses.replace(short_clip, masks=np.zeros_like(short_clip.masks))
+    with pytest.raises(EmptyMaskError, match="start-frame mask of 'box' has 0 pixels"):
+        extract(clip, build_backends(ExtractConfig(camera_motion="slam")))
+
+
+def test_untrackable_frames_are_a_too_few_points_error(short_clip):
+    frames = short_clip.frames.copy()
+    frames[3:] = np.random.default_rng(0).integers(0, 255, size=frames[3:].shape, dtype=np.uint8)
+    with pytest.raises(TooFewTrackedPointsError, match="frame [34] keeps"):
+        extract(dataclasses.replace(short_clip, frames=frames), build_backends(ExtractConfig(camera_motion="slam")))
+
+
+def test_missing_inputs_and_unknown_backends_are_named(short_clip):
+    bare = ClipInput(short_clip.clip_id, "box", short_clip.frames, short_clip.timestamps, short_clip.intrinsics)
+    with pytest.raises(MissingInputError, match="'sensor' needs a depth stream"):
+        extract(bare, build_backends())
+    with pytest.raises(MissingInputError, match="'oracle' needs object masks"):
+        extract(dataclasses.replace(bare, depth=short_clip.depth), build_backends())
+    with pytest.raises(BackendError, match="unknown tracker backend 'spatracker'; known: klt"):
+        build_backends(ExtractConfig(tracker="spatracker"))
+    assert issubclass(BackendError, ExtractionError)
