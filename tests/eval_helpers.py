@@ -20,8 +20,13 @@ def hold_still(env: PickPlaceEnv, gripper: float, steps: int) -> dict:
 
 
 def place_gripper(env: PickPlaceEnv, pos, yaw: float = 0.0, opening: float = OPEN) -> None:
-    """Teleport the arm (via inverse kinematics) so the ee site is at `pos`, pointing down."""
-    q = env.ik.solve(env.data.qpos, np.asarray(pos, dtype=float), rot_z(yaw))
+    """Teleport the arm (via inverse kinematics) so the ee site is at `pos`, pointing down. The IK is solved along
+    a straight path from the current pose: like the controller, it is only trusted for short moves."""
+    start, _ = env.ee_pose()
+    qpos = env.data.qpos.copy()
+    for fraction in np.linspace(0.1, 1.0, 10):
+        qpos[env.arm_qpos] = env.ik.solve(qpos, start + fraction * (np.asarray(pos) - start), rot_z(yaw))
+    q = qpos[env.arm_qpos]
     env.data.qpos[env.arm_qpos] = q
     env.data.ctrl[env.arm_actuators] = q
     env.data.qvel[:] = 0.0

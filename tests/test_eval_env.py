@@ -109,3 +109,21 @@ def test_held_object_cannot_pass_through_the_fingers(env, food):
     width = 2 * (OBJECTS[food].size[0] if food == "carrot" else OBJECTS[food].size[1])
     assert gap == pytest.approx(width, abs=0.004), f"fingers closed to {gap:.4f} m on a {width:.3f} m {food}"
     assert np.linalg.norm(env.object_pose(food)[0] - HOLD_AT) < 0.03  # still held, not squeezed out
+
+
+@pytest.mark.parametrize("food", ["carrot", "onion"])
+def test_sweeping_gripper_pushes_objects_instead_of_passing_through(env, food):
+    env.reset(seed=0)
+    start = np.array([0.5, -0.45, OBJECTS[food].half_height])  # a free strip of table beside the layout region
+    env.set_object_pose(food, start, yaw=np.pi / 2)
+    place_gripper(env, (0.38, -0.45, 0.03), opening=CLOSED)
+    food_body = env.model.body(food).id
+    deepest = 0.0
+    for _ in range(8):
+        env.step(np.array([0.03, 0, 0, 0, 0, 0, CLOSED], dtype=np.float32))
+        for contact in env.data.contact[: env.data.ncon]:
+            bodies = {env.model.geom_bodyid[contact.geom1], env.model.geom_bodyid[contact.geom2]}
+            if food_body in bodies and bodies & env.probe.gripper_bodies:
+                deepest = min(deepest, contact.dist)
+    assert env.object_pose(food)[0][0] - start[0] > 0.05, f"the {food} was not pushed"
+    assert deepest > -0.004, f"gripper penetrated the {food} by {-deepest * 1000:.1f} mm"
