@@ -14,7 +14,7 @@ from tasks.extract.camera_motion import CameraMotion, ColoredICPCameraMotion, Co
 from tasks.extract.clip import ClipInput
 from tasks.extract.depth import SensorDepth
 from tasks.extract.errors import BackendError
-from tasks.extract.segment import OracleSegmenter
+from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
 from tasks.extract.track import KLTParams, KLTTracker, Tracks
 
 
@@ -71,6 +71,7 @@ class ExtractConfig:
     pipeline: PipelineParams = field(default_factory=PipelineParams)
     klt: KLTParams = field(default_factory=KLTParams)
     colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
+    motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
 
     def fingerprint(self) -> str:
         """Stable hash of every setting: the ledger's parameter version."""
@@ -79,7 +80,8 @@ class ExtractConfig:
 
 FACTORIES: dict[str, dict[str, Callable[[ExtractConfig], object]]] = {
     "depth": {"sensor": lambda config: SensorDepth()},
-    "segmenter": {"oracle": lambda config: OracleSegmenter()},
+    "segmenter": {"oracle": lambda config: OracleSegmenter(),
+                  "motion": lambda config: MotionSegmenter(config.motion)},
     "tracker": {"klt": lambda config: KLTTracker(config.klt)},
     "camera_motion": {"colored-icp": lambda config: ColoredICPCameraMotion(config.colored_icp),
                       "slam": lambda config: SlamCameraMotion()},

@@ -1,10 +1,15 @@
 """Stage 2, segmentation: the manipulated object's mask on the start frame, (H, W) bool."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import cv2
 import numpy as np
 
-from tasks.extract.clip import ClipInput
+from tasks.extract.clip import ClipInput, Intrinsics
 from tasks.extract.errors import MissingInputError
+from tasks.extract.geometry import backproject, project, sample_depth
+from tasks.extract.rotate import robust_kabsch
 
 
 class OracleSegmenter:
@@ -17,3 +22,97 @@ class OracleSegmenter:
             raise MissingInputError(f"clip {clip.clip_id}: segmenter 'oracle' needs object masks; "
                                     "choose segmenter='motion' or 'grounded-sam' for real videos")
         return np.asarray(clip.masks[0], dtype=bool)
+
+
+@dataclass(frozen=True)
+class MotionSegmenterParams:
+    # Frames compared with the start frame, as fractions of the window: a pick starts slowly, so one near pair
+    # alone may show no object motion, and one far pair alone may lose the flow on a turned object.
+    pair_fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
+    residual_px: float = 2.0  # flow farther than this from the camera-induced flow is independent motion
+    forward_backward_px: float = 1.0  # flow that does not return within this is unreliable (occlusions)
+    rigid_inlier_m: float = 0.015  # RANSAC inlier distance of the camera-induced (background) 3D motion
+    fit_stride_px: int = 4  # pixels sampled for the rigid fit
+    opening_px: int = 2  # removes speckle before picking a component
+    min_area_fraction: float = 0.002  # components smaller than this share of the image are noise
+
+
+def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
+                       intrinsics: Intrinsics, params: MotionSegmenterParams) -> tuple[np.ndarray, np.ndarray]:
+    """Per start-frame pixel, (moving, reliable) boolean maps for one frame pair.
+
+    Dense flow 0 -> k is checked forward-backward (occluded pixels fail). The camera-induced motion is the rigid
+    3D motion that explains most reliable flow: lift pixel p with its depth to X and its flow target with frame k's
+    depth to X', RANSAC-fit X' = R X + t. A pixel moves independently when its flow target misses the projection of
+    R X + t by more than `residual_px`."""
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    forward = dis.calc(gray0, gray_k, None)
+    backward = dis.calc(gray_k, gray0, None)
+    height, width = gray0.shape
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    target_u, target_v = u + forward[..., 0], v + forward[..., 1]
+    backward_at_target = cv2.remap(backward, target_u, target_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=(np.nan, np.nan))
+    with np.errstate(invalid="ignore"):
+        reliable = (np.linalg.norm(forward + backward_at_target, axis=2) < params.forward_backward_px) & (
+            np.isfinite(depth0) & (depth0 > 0))
+
+    uv0 = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
+    uv_k = np.stack([target_u.ravel(), target_v.ravel()], axis=1).astype(np.float64)
+    z0 = np.where(reliable, depth0, 1.0).reshape(-1).astype(np.float64)
+    grid = np.zeros_like(reliable)
+    grid[::params.fit_stride_px, ::params.fit_stride_px] = True
+    fit = np.nonzero((reliable & grid).ravel())[0]
+    z_k = sample_depth(depth_k, uv_k[fit])
+    fit, z_k = fit[np.isfinite(z_k)], z_k[np.isfinite(z_k)]
+    if len(fit) < 6:
+        return np.zeros_like(reliable), np.zeros_like(reliable)
+    camera = robust_kabsch(backproject(uv0[fit], z0[fit], intrinsics), backproject(uv_k[fit], z_k, intrinsics),
+                           params.rigid_inlier_m)
+    predicted = project(camera.apply(backproject(uv0, z0, intrinsics)), intrinsics)
+    residual = np.linalg.norm(uv_k - predicted, axis=1).reshape(height, width)
+    return reliable & (residual > params.residual_px), reliable
+
+
+class MotionSegmenter:
+    """Classical segmentation by independent motion: the manipulated object is the biggest region near the image
+    centre whose optical flow the camera's own (rigid, depth-predicted) motion does not explain."""
+
+    name = "motion"
+
+    def __init__(self, params: MotionSegmenterParams = MotionSegmenterParams()):
+        self.params = params
+
+    def moving_pixels(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
+        """(H, W) bool: start-frame pixels that move independently in at least half of the pairs where their
+        flow is reliable."""
+        p = self.params
+        gray = [cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in clip.frames]
+        votes = np.zeros(gray[0].shape)
+        reliable_pairs = np.zeros(gray[0].shape)
+        for k in sorted({max(1, round(f * (clip.num_frames - 1))) for f in p.pair_fractions}):
+            moving, reliable = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p)
+            votes += moving
+            reliable_pairs += reliable
+        return (votes > 0) & (votes >= 0.5 * reliable_pairs)
+
+    def segment(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
+        p = self.params
+        moving = self.moving_pixels(clip, depth).astype(np.uint8)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.opening_px + 1, 2 * p.opening_px + 1))
+        moving = cv2.morphologyEx(cv2.morphologyEx(moving, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
+        count, labels, stats, centroids = cv2.connectedComponentsWithStats(moving, connectivity=8)
+        height, width = moving.shape
+        centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
+        best, best_score = 0, 0.0
+        for label in range(1, count):
+            area = stats[label, cv2.CC_STAT_AREA]
+            if area < p.min_area_fraction * height * width:
+                continue
+            # Egocentric framing: the manipulated object sits near the centre; a big region at the border is
+            # more likely the other hand or a passer-by.
+            distance = np.linalg.norm(centroids[label] - centre) / half_diagonal
+            score = area / (1.0 + (2.0 * distance) ** 2)
+            if score > best_score:
+                best, best_score = label, score
+        return labels == best if best else np.zeros_like(moving, dtype=bool)
