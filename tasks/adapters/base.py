@@ -1,0 +1,175 @@
+"""What every adapter produces: candidate clips, the videos they come from, and the candidates it dropped.
+
+An adapter reads annotation files only (cheap); videos are opened later, once per video, by the extraction
+stage. Bad annotation records never raise out of an adapter: they become `Reject`s that name the file, the
+record and the field, and the run goes on.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from egolake.errors import InputError
+from egolake.ids import clip_id
+
+# Candidate window around a narration time when the dataset has no segment (the original's [t - 2 s, t + 2 s)).
+WINDOW_BEFORE_S = 2.0
+WINDOW_AFTER_S = 2.0
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics of the frames as delivered in the video file (after any rotation of the MP4 export)."""
+
+    model: str  # 'pinhole' (params fx, fy, cx, cy) | 'fisheye624' (15 Aria params)
+    width: int
+    height: int
+    params: tuple[float, ...]
+
+
+@dataclass
+class VideoSource:
+    dataset: str
+    video_id: str
+    path: Path
+    fps: float
+    width: int
+    height: int
+    camera: Camera | None  # None: intrinsics must be estimated from the video (Ego4D)
+    fingerprint: str
+    # Aria MPS closed-loop trajectory and the MP4 -> device clock offset, when the dataset ships them
+    slam_trajectory: Path | None = None
+    device_offset_ns: int | None = None
+    t_device_camera: tuple | None = None  # 4x4 as nested tuples
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def depth_dir(self) -> Path | None:
+        """The `sensor` depth stream beside the video: `<stem>_depth/%06d.png`, uint16 millimetres."""
+        d = self.path.with_name(self.path.stem + "_depth")
+        return d if d.is_dir() else None
+
+    @property
+    def mask_dir(self) -> Path | None:
+        """Instance masks beside the video (synthetic corpus): `<stem>_masks/%06d.png` + instances.json."""
+        d = self.path.with_name(self.path.stem + "_masks")
+        return d if d.is_dir() else None
+
+
+@dataclass
+class Reject:
+    dataset: str
+    reason: str
+    file: str
+    record: str | None = None
+    field: str | None = None
+    message: str | None = None
+    video_id: str | None = None
+    annotation_uid: str | None = None
+
+
+@dataclass
+class Candidates:
+    dataset: str
+    clips: list[dict] = field(default_factory=list)  # `clips` rows without `shard` (the planner adds it)
+    videos: dict[str, VideoSource] = field(default_factory=dict)
+    rejects: list[Reject] = field(default_factory=list)
+
+    def reject(self, reason: str, file, record=None, field_=None, message=None, video_id=None, annotation_uid=None):
+        self.rejects.append(Reject(self.dataset, reason, str(file), None if record is None else str(record), field_,
+                                   message, video_id, annotation_uid))
+
+    def add_clip(self, video: VideoSource, annotation_uid: str, narration: str, verb: str, obj: str,
+                 instruction: str, t_narration: float | None, t_start: float, t_end: float) -> None:
+        self.clips.append({
+            "clip_id": clip_id(self.dataset, video.video_id, annotation_uid),
+            "dataset": self.dataset,
+            "video_id": video.video_id,
+            "video_uri": str(video.path),
+            "annotation_uid": annotation_uid,
+            "narration": narration,
+            "verb": verb,
+            "object": obj,
+            "instruction": instruction,
+            "t_narration": t_narration,
+            "t_start": max(0.0, t_start),
+            "t_end": t_end,
+            "fps": video.fps,
+            "width": video.width,
+            "height": video.height,
+            "intrinsics": None if video.camera is None else {
+                "fx": None, "fy": None, "cx": None, "cy": None, "model": video.camera.model,
+                "params": list(video.camera.params)},
+        })
+
+
+def file_fingerprint(path: Path, sample: int = 1 << 20) -> str:
+    """Cheap content fingerprint of a large file: size plus the first and last MiB."""
+    h = hashlib.sha1()
+    try:
+        size = path.stat().st_size
+        h.update(str(size).encode())
+        with open(path, "rb") as fh:
+            h.update(fh.read(sample))
+            if size > sample:
+                fh.seek(max(sample, size - sample))
+                h.update(fh.read(sample))
+    except FileNotFoundError:
+        h.update(b"missing")
+    return h.hexdigest()[:16]
+
+
+def video_fingerprint(path: Path, annotation_rows: list) -> str:
+    """Changes when the video file or any of its annotation rows change: either makes its clips stale."""
+    h = hashlib.sha1(file_fingerprint(path).encode())
+    h.update(json.dumps(annotation_rows, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def load_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise InputError(path, None, None, "file not found: is --source pointing at the dataset root?") from exc
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"line {exc.lineno}", None, f"invalid JSON: {exc.msg}") from exc
+
+
+def as_float(value, file, record, field_name) -> float:
+    """A number from an annotation field, or InputError naming file/record/field."""
+    if isinstance(value, bool) or value is None:
+        raise InputError(file, record, field_name, f"expected a number, got {value!r}")
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InputError(file, record, field_name, f"expected a number, got {value!r}") from exc
+    if out != out:  # NaN
+        raise InputError(file, record, field_name, "expected a number, got NaN")
+    return out
+
+
+def as_bool(value, file, record, field_name) -> bool:
+    """Booleans as the datasets write them: true/false, "0"/"1", 0/1."""
+    if isinstance(value, bool):
+        return value
+    if value in (0, 1, "0", "1", "true", "false", "True", "False"):
+        return str(value).lower() in ("1", "true")
+    raise InputError(file, record, field_name, f"expected a boolean or '0'/'1', got {value!r}")
+
+
+def video_size(path: Path) -> tuple[int, int]:
+    """Frame size from the container header (no decoding)."""
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            return stream.codec_context.width, stream.codec_context.height
+    except (av.error.FFmpegError, IndexError) as exc:
+        raise InputError(path, None, None, f"unreadable video: {exc}") from exc
+
+
+def window(t: float) -> tuple[float, float]:
+    return t - WINDOW_BEFORE_S, t + WINDOW_AFTER_S

@@ -1,0 +1,121 @@
+"""Ego-Exo4D: `takes.json` (frame_aligned_videos per camera), the ego Aria RGB
+`takes/<take_name>/frame_aligned_videos/<aria cam>_214-1.mp4`, atomic descriptions
+`annotations/atomic_descriptions_{train,val}.json`, Aria calibration in `takes/<take>/trajectory/
+online_calibration.jsonl`, and per-frame ego camera poses in `annotations/ego_pose/<split>/camera_pose/<take_uid>.json`.
+
+The ego camera is the camera id starting with "aria" (not always aria01); `ego_visible` and `unsure` come as
+booleans or "0"/"1"; the subject field is `narration_subject` (the docs' prose says `subject`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from egolake.errors import InputError
+from tasks.adapters import aria
+from tasks.adapters.base import Candidates, VideoSource, video_size, as_bool, as_float, load_json, video_fingerprint, window
+from tasks.adapters.language import manipulation_reject, parse_narration
+
+DATASET = "egoexo4d"
+SPLITS = ("train", "val")
+
+
+def _ego_video(root: Path, take: dict, takes_path: Path, index: int) -> tuple[str, Path]:
+    videos = take.get("frame_aligned_videos") or {}
+    cams = sorted(c for c in videos if c.lower().startswith("aria"))
+    if not cams:
+        raise InputError(takes_path, f"[{index}] {take.get('take_name')}", "frame_aligned_videos", "no aria camera")
+    cam = cams[0]
+    streams = videos[cam]
+    stream = streams.get("rgb") or next((s for k, s in streams.items() if "214" in k), None)
+    rel = (stream or {}).get("relative_path")
+    if not rel:
+        raise InputError(takes_path, f"[{index}] {take.get('take_name')}", f"frame_aligned_videos.{cam}",
+                         "no RGB stream with a relative_path")
+    return cam, root / (take.get("root_dir") or f"takes/{take['take_name']}") / rel
+
+
+
+def _camera_pose_file(root: Path, take_uid: str) -> Path | None:
+    for split in SPLITS:
+        path = root / "annotations" / "ego_pose" / split / "camera_pose" / f"{take_uid}.json"
+        if path.exists():
+            return path
+    return None
+
+
+def list_candidates(root: Path) -> Candidates:
+    root = Path(root)
+    result = Candidates(DATASET)
+    takes_path = root / "takes.json"
+    takes = {}
+    for i, take in enumerate(load_json(takes_path)):
+        if not take.get("take_uid"):
+            result.reject("malformed_annotation", takes_path, f"[{i}]", "take_uid", "missing")
+            continue
+        takes[take["take_uid"]] = (i, take)
+
+    for split in SPLITS:
+        path = root / "annotations" / f"atomic_descriptions_{split}.json"
+        if not path.exists():
+            continue
+        for take_uid, annotations in (load_json(path).get("annotations") or {}).items():
+            if take_uid not in takes:
+                result.reject("take_not_in_takes_json", path, take_uid, "take_uid", "unknown take", take_uid)
+                continue
+            index, take = takes[take_uid]
+            try:
+                video = result.videos.get(take_uid) or _video_source(root, take, takes_path, index, annotations)
+            except InputError as exc:
+                result.reject("unreadable_video_metadata", exc.file, exc.record, exc.field, exc.problem, take_uid)
+                continue
+            result.videos[take_uid] = video
+            for annotation in annotations:
+                if annotation.get("rejected"):
+                    continue
+                for j, desc in enumerate(annotation.get("descriptions") or []):
+                    _add_description(result, path, video, annotation.get("annotation_uid"), j, desc)
+    return result
+
+
+def _video_source(root: Path, take: dict, takes_path: Path, index: int, annotations) -> VideoSource:
+    cam, video_path = _ego_video(root, take, takes_path, index)
+    if not video_path.exists():
+        raise InputError(video_path, take["take_uid"], None, "ego video file not found")
+    width, height = video_size(video_path)
+    camera, t_dc = aria.read_rgb_calibration(video_path.parents[1] / "trajectory" / "online_calibration.jsonl", width)
+    pose_file = _camera_pose_file(root, take["take_uid"])
+    return VideoSource(
+        dataset=DATASET, video_id=take["take_uid"], path=video_path, fps=30.0, width=width, height=height,
+        camera=camera, fingerprint=video_fingerprint(video_path, annotations),
+        t_device_camera=tuple(map(tuple, t_dc)),
+        extras={"take_name": take.get("take_name"), "aria_camera": cam,
+                "camera_pose_file": str(pose_file) if pose_file else None},
+    )
+
+
+def _add_description(result: Candidates, path: Path, video: VideoSource, annotation_uid, j: int, desc: dict) -> None:
+    record = f"{video.video_id}/{annotation_uid}/descriptions[{j}]"
+    uid = f"{annotation_uid}/{j}"
+    try:
+        text = desc.get("text")
+        if not isinstance(text, str) or not text.strip():
+            raise InputError(path, record, "text", f"expected text, got {text!r}")
+        t = as_float(desc.get("timestamp"), path, record, "timestamp")
+        unsure = as_bool(desc.get("unsure", False), path, record, "unsure")
+        visible = as_bool(desc.get("ego_visible", True), path, record, "ego_visible")
+    except InputError as exc:
+        result.reject("malformed_annotation", path, record, exc.field, exc.problem, video.video_id, uid)
+        return
+    subject = desc.get("narration_subject", desc.get("subject", "C"))
+    for failed, reason, field in ((unsure, "unsure", "unsure"), (not visible, "not_ego_visible", "ego_visible"),
+                                  (subject != "C", "not_camera_wearer", "narration_subject")):
+        if failed:
+            result.reject(reason, path, record, field, text, video.video_id, uid)
+            return
+    parsed = parse_narration(text)
+    reason = manipulation_reject(parsed.verb, parsed.object)
+    if reason:
+        result.reject(reason, path, record, "text", text, video.video_id, uid)
+        return
+    t0, t1 = window(t)
+    result.add_clip(video, uid, text, parsed.verb, parsed.object, parsed.instruction, t, t0, t1)

@@ -1,0 +1,108 @@
+"""HD-EPIC: `Videos/PXX/<video_id>.mp4` with `<video_id>_mp4_to_vrs_time_ns.csv`, the 16-column
+`narrations-and-action-segments/HD_EPIC_Narrations.pkl` (structured verbs/nouns/main_actions and action
+segments), and MPS SLAM under `SLAM-and-Gaze/PXX/SLAM/multi/<n>/slam/` mapped by `vrs_to_multi_slam.json`."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from egolake.errors import InputError
+from tasks.adapters import aria
+from tasks.adapters.base import Candidates, VideoSource, video_size, as_float, video_fingerprint
+from tasks.adapters.language import manipulation_reject, parse_narration
+
+DATASET = "hdepic"
+NARRATIONS = Path("narrations-and-action-segments") / "HD_EPIC_Narrations.pkl"
+
+
+def _slam_dir(root: Path, participant: str, video_id: str) -> Path:
+    mapping_path = root / "SLAM-and-Gaze" / participant / "SLAM" / "vrs_to_multi_slam.json"
+    try:
+        mapping = json.loads(mapping_path.read_text())
+    except FileNotFoundError as exc:
+        raise InputError(mapping_path, None, None, "SLAM mapping not found") from exc
+    multi = mapping.get(f"{video_id}_anonymized.vrs")
+    if multi is None:
+        raise InputError(mapping_path, f"{video_id}_anonymized.vrs", None, "recording has no SLAM entry")
+    return root / "SLAM-and-Gaze" / participant / "SLAM" / "multi" / str(multi) / "slam"
+
+
+def _video_source(root: Path, participant: str, video_id: str, rows: list) -> VideoSource:
+    video_path = root / "Videos" / participant / f"{video_id}.mp4"
+    if not video_path.exists():
+        raise InputError(video_path, video_id, None, "video file not found")
+    width, height = video_size(video_path)
+    slam = _slam_dir(root, participant, video_id)
+    camera, t_dc = aria.read_rgb_calibration(slam / "online_calibration.jsonl", width)
+    return VideoSource(
+        dataset=DATASET, video_id=video_id, path=video_path, fps=30.0, width=width, height=height, camera=camera,
+        fingerprint=video_fingerprint(video_path, rows), slam_trajectory=slam / "closed_loop_trajectory.csv",
+        device_offset_ns=aria.read_device_offset_ns(video_path.with_name(f"{video_id}_mp4_to_vrs_time_ns.csv")),
+        t_device_camera=tuple(map(tuple, t_dc)), extras={"participant": participant},
+    )
+
+
+def _first(values):
+    if isinstance(values, (list, tuple)) and values:
+        return values[0]
+    return None
+
+
+def list_candidates(root: Path) -> Candidates:
+    root = Path(root)
+    result = Candidates(DATASET)
+    path = root / NARRATIONS
+    try:
+        frame = pd.read_pickle(path)
+    except FileNotFoundError as exc:
+        raise InputError(path, None, None, "HD-EPIC narrations not found: is --source the HD-EPIC root?") from exc
+    missing = {"unique_narration_id", "video_id", "participant_id", "narration", "start_timestamp",
+               "end_timestamp", "verbs", "nouns", "main_actions"} - set(frame.columns)
+    if missing:
+        raise InputError(path, None, ",".join(sorted(missing)), "missing columns")
+    rows = frame.to_dict("records")
+    by_video: dict[str, list] = {}
+    for row in rows:
+        by_video.setdefault(row["video_id"], []).append(row)
+    for video_id, video_rows in by_video.items():
+        participant = video_rows[0]["participant_id"]
+        try:
+            video = _video_source(root, participant, video_id, video_rows)
+        except InputError as exc:
+            result.reject("unreadable_video_metadata", exc.file, exc.record, exc.field, exc.problem, video_id)
+            continue
+        result.videos[video_id] = video
+        for row in video_rows:
+            _add_row(result, path, video, row)
+    return result
+
+
+def _add_row(result: Candidates, path: Path, video: VideoSource, row: dict) -> None:
+    uid = str(row["unique_narration_id"])
+    try:
+        text = row.get("narration")
+        if not isinstance(text, str) or not text.strip():
+            raise InputError(path, uid, "narration", f"expected text, got {text!r}")
+        t0 = as_float(row.get("start_timestamp"), path, uid, "start_timestamp")
+        t1 = as_float(row.get("end_timestamp"), path, uid, "end_timestamp")
+        if not t1 > t0:
+            raise InputError(path, uid, "end_timestamp", f"segment end {t1} is not after its start {t0}")
+        t_narr = row.get("narration_timestamp")
+        t_narr = None if t_narr is None or (isinstance(t_narr, float) and math.isnan(t_narr)) else float(t_narr)
+    except InputError as exc:
+        result.reject("malformed_annotation", path, uid, exc.field, exc.problem, video.video_id, uid)
+        return
+    # HD-EPIC's structured labels win over parsing the free text
+    main = _first(row.get("main_actions"))
+    verb, obj = (main if isinstance(main, (list, tuple)) and len(main) == 2 else (_first(row.get("verbs")),
+                                                                                 _first(row.get("nouns"))))
+    parsed = parse_narration(text)
+    verb, obj = verb or parsed.verb, obj or parsed.object
+    reason = manipulation_reject(verb, obj)
+    if reason:
+        result.reject(reason, path, uid, "main_actions", text, video.video_id, uid)
+        return
+    result.add_clip(video, uid, text, verb, obj, parsed.instruction, t_narr, t0, t1)

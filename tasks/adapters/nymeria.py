@@ -1,0 +1,79 @@
+"""Nymeria: sequence folders with `metadata.json` (`sensor.rgb_camera_fps`, 30 or 15), the atomic actions in
+`narration/atomic_action.csv` (`start_time`, `end_time` in seconds on the head device clock, text column
+`Describe my atomic actions`), the head RGB as a vrs_to_mp4 export (`recording_head/data/data.mp4` +
+`data_mp4_to_vrs_time_ns.csv`) and MPS outputs in `recording_head/mps/slam/`."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from egolake.errors import InputError
+from tasks.adapters import aria
+from tasks.adapters.base import Candidates, VideoSource, video_size, as_float, load_json, video_fingerprint
+from tasks.adapters.language import manipulation_reject, parse_narration
+
+DATASET = "nymeria"
+TEXT_COLUMN = "Describe my atomic actions"
+
+
+def _video_source(seq: Path, rows: list) -> VideoSource:
+    meta_path = seq / "metadata.json"
+    meta = load_json(meta_path)
+    try:
+        fps = float(meta["sensor"]["rgb_camera_fps"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(meta_path, seq.name, "sensor.rgb_camera_fps", "missing or not a number") from exc
+    data = seq / "recording_head" / "data"
+    video_path = data / "data.mp4"
+    if not video_path.exists():
+        raise InputError(video_path, seq.name, None, "head RGB export (vrs_to_mp4) not found")
+    width, height = video_size(video_path)
+    slam = seq / "recording_head" / "mps" / "slam"
+    camera, t_dc = aria.read_rgb_calibration(slam / "online_calibration.jsonl", width)
+    return VideoSource(
+        dataset=DATASET, video_id=seq.name, path=video_path, fps=fps, width=width, height=height, camera=camera,
+        fingerprint=video_fingerprint(video_path, rows), slam_trajectory=slam / "closed_loop_trajectory.csv",
+        device_offset_ns=aria.read_device_offset_ns(data / "data_mp4_to_vrs_time_ns.csv"),
+        t_device_camera=tuple(map(tuple, t_dc)),
+    )
+
+
+def list_candidates(root: Path) -> Candidates:
+    root = Path(root)
+    result = Candidates(DATASET)
+    sequences = sorted(p.parent.parent for p in root.glob("*/narration/atomic_action.csv"))
+    if not sequences:
+        raise InputError(root, None, None, "no <sequence>/narration/atomic_action.csv: is --source the Nymeria root?")
+    for seq in sequences:
+        path = seq / "narration" / "atomic_action.csv"
+        try:
+            rows = pd.read_csv(path, dtype=str, keep_default_na=False).to_dict("records")
+        except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+            result.reject("malformed_annotation", path, None, None, f"unreadable CSV: {exc}", seq.name)
+            continue
+        try:
+            video = _video_source(seq, rows)
+        except InputError as exc:
+            result.reject("unreadable_video_metadata", exc.file, exc.record, exc.field, exc.problem, seq.name)
+            continue
+        result.videos[seq.name] = video
+        offset_s = video.device_offset_ns / 1e9
+        for i, row in enumerate(rows):
+            record, uid = f"row {i}", str(i)
+            try:
+                text = row.get(TEXT_COLUMN)
+                if not text or not text.strip():
+                    raise InputError(path, record, TEXT_COLUMN, f"expected text, got {text!r}")
+                t0 = as_float(row.get("start_time") or None, path, record, "start_time") - offset_s
+                t1 = as_float(row.get("end_time") or None, path, record, "end_time") - offset_s
+            except InputError as exc:
+                result.reject("malformed_annotation", path, record, exc.field, exc.problem, seq.name, uid)
+                continue
+            parsed = parse_narration(text)
+            reason = manipulation_reject(parsed.verb, parsed.object)
+            if reason:
+                result.reject(reason, path, record, TEXT_COLUMN, text, seq.name, uid)
+                continue
+            result.add_clip(video, uid, text, parsed.verb, parsed.object, parsed.instruction, None, t0, t1)
+    return result

@@ -1,0 +1,107 @@
+"""Ego4D ships no intrinsics: estimate them per video with COLMAP (pycolmap), as the paper does, from frames
+sampled over the video; a video where COLMAP finds no initial image pair is dropped (`no_initial_pair`).
+
+Estimates are cached per video fingerprint under EGOLAKE_CACHE (default ~/.cache/egolake), so a video is
+calibrated once however many of its clips or reruns need it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+from tasks.extract.clip import Intrinsics
+from tasks.extract.errors import ExtractionError
+
+SAMPLED_FRAMES = 24
+MIN_REGISTERED, MIN_REGISTERED_FRACTION = 8, 0.5
+CAMERA_MODEL = "SIMPLE_RADIAL"  # f, cx, cy, k: consumer action cameras are mildly distorted
+
+
+class NoInitialPairError(ExtractionError):
+    """COLMAP could not initialize a reconstruction: the paper drops such videos."""
+
+    def __str__(self) -> str:
+        return f"no_initial_pair: {super().__str__()}"
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("EGOLAKE_CACHE", Path.home() / ".cache" / "egolake")) / "colmap"
+
+
+def sample_frames(path: Path, count: int = SAMPLED_FRAMES) -> list[np.ndarray]:
+    """Evenly spaced frames over the whole video, decoded in one pass (COLMAP needs baseline between views)."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        total = stream.frames or 0
+        frames = [f.to_ndarray(format="rgb24") for f in container.decode(stream)] if not total else None
+        if frames is not None:
+            picks = np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int)
+            return [frames[i] for i in picks]
+        picks = set(np.linspace(0, total - 1, min(count, total)).round().astype(int).tolist())
+        container.seek(0)
+        return [f.to_ndarray(format="rgb24") for i, f in enumerate(container.decode(stream)) if i in picks]
+
+
+def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intrinsics, dict]:
+    import pycolmap
+
+    with tempfile.TemporaryDirectory(prefix="egolake-colmap-") as tmp:
+        tmp = Path(tmp)
+        images = tmp / "images"
+        images.mkdir()
+        for i, frame in enumerate(frames):
+            cv2.imwrite(str(images / f"{i:04d}.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        database = tmp / "database.db"
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.use_gpu = False
+        extraction.num_threads = 1
+        pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  reader_options=pycolmap.ImageReaderOptions(camera_model=CAMERA_MODEL),
+                                  extraction_options=extraction, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(database, device=pycolmap.Device.cpu)
+        options = pycolmap.IncrementalPipelineOptions()
+        options.random_seed = seed
+        options.num_threads = 1  # deterministic
+        options.multiple_models = False
+        (tmp / "sparse").mkdir()
+        reconstructions = pycolmap.incremental_mapping(database, images, tmp / "sparse", options)
+        if not reconstructions:
+            raise NoInitialPairError(f"COLMAP found no initial image pair in {len(frames)} sampled frames")
+        best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
+        if best.num_reg_images() < max(MIN_REGISTERED, MIN_REGISTERED_FRACTION * len(frames)):
+            # a model from a handful of views (too little parallax) has an unconstrained focal length
+            raise NoInitialPairError(f"COLMAP registered only {best.num_reg_images()} of {len(frames)} sampled frames")
+        camera = next(iter(best.cameras.values()))
+        f, cx, cy, k = (float(v) for v in camera.params)
+        info = {"model": CAMERA_MODEL, "params": [f, cx, cy, k], "registered": int(best.num_reg_images()),
+                "sampled": len(frames), "points": int(best.num_points3D())}
+        return Intrinsics(f, f, cx, cy), info
+
+
+def estimate_video_intrinsics(video) -> Intrinsics:
+    """Intrinsics of a `VideoSource` without a camera, cached by the video's fingerprint."""
+    cache = _cache_dir() / f"{video.dataset}-{video.video_id}-{video.fingerprint}.json"
+    if cache.exists():
+        info = json.loads(cache.read_text())
+        if "error" in info:
+            raise NoInitialPairError(info["error"])
+        f, cx, cy, _ = info["params"]
+        return Intrinsics(f, f, cx, cy)
+    try:
+        intrinsics, info = estimate_from_frames(sample_frames(video.path))
+    except NoInitialPairError as exc:
+        info = {"error": str(exc).removeprefix("no_initial_pair: ")}
+        raise
+    finally:
+        if "info" in locals():
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cache.with_suffix(".tmp")
+            tmp.write_text(json.dumps(info))
+            os.replace(tmp, cache)
+    return intrinsics

@@ -1,0 +1,160 @@
+"""The extraction stage over the lake: one commit unit (dataset, shard, part) = its clips (bronze) and their
+trajectories (silver), written in one attempt so that the two tables never disagree.
+
+Per video: open once, decode each clip's window only, undistort Aria fisheye frames (and the sensor depth and masks
+beside them) to a pinhole, estimate Ego4D intrinsics with COLMAP once per video, then run the EgoScaler stages.
+A clip that cannot be extracted is a 'failed' trajectory row with its error; an unreadable input (a corrupt video,
+a missing side file) fails the whole unit, so that `rerun-failed` retries it once the input is repaired.
+"""
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from egolake.errors import InputError
+from egolake.lake import Lake
+from schemas import from_rows
+from tasks.adapters.base import VideoSource
+from tasks.camera.undistort import Undistorter
+from tasks.extract.backends import Backends, ExtractConfig, build_backends
+from tasks.extract.clip import ClipInput, Intrinsics
+from tasks.extract.errors import ExtractionError
+from tasks.extract.pipeline import extract, failed_row
+from tasks.ingest.decode import VideoWindows
+from tasks.ingest.plan import STAGE, Unit
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    extract: ExtractConfig = field(default_factory=ExtractConfig)
+    target_fps: float = 15.0  # trajectories are sampled at about this rate (the original used 20 fps)
+    num_shards: int = 8
+
+    @property
+    def version(self) -> str:
+        return f"{self.extract.fingerprint()}-fps{self.target_fps:g}"
+
+
+def _read_stack(directory: Path, indices: np.ndarray, flags: int, record: str) -> np.ndarray:
+    images = []
+    for k in indices:
+        path = directory / f"{int(k):06d}.png"
+        image = cv2.imread(str(path), flags)
+        if image is None:
+            raise InputError(path, record, None, "missing or unreadable side-car image")
+        images.append(image)
+    return np.stack(images)
+
+
+def _instance_ids(mask_dir: Path, object_name: str | None) -> list[int]:
+    names = json.loads((mask_dir / "instances.json").read_text())
+    if not object_name:
+        return []
+    exact = [int(i) for i, n in names.items() if n == object_name]
+    return exact or [int(i) for i, n in names.items() if n in object_name or object_name in n]
+
+
+class VideoClips:
+    """What every clip of one video shares: the open file, the undistortion maps, the intrinsics."""
+
+    def __init__(self, video: VideoSource, target_fps: float, intrinsics: Intrinsics | None = None):
+        self.video = video
+        self.stride = max(1, int(round(video.fps / target_fps)))
+        self.undistorter = None
+        if video.camera is not None and video.camera.model == "fisheye624":
+            self.undistorter = Undistorter(video.camera.params, video.width, video.height)
+            p = self.undistorter.pinhole
+            intrinsics = Intrinsics(p.fx, p.fy, p.cx, p.cy)
+        elif video.camera is not None:
+            intrinsics = Intrinsics(*video.camera.params)
+        if intrinsics is None:
+            raise ValueError(f"{video.video_id}: intrinsics needed (estimate them for a video without a camera)")
+        self.intrinsics = intrinsics
+
+    def _pinhole(self, images: np.ndarray, nearest: bool) -> np.ndarray:
+        if self.undistorter is None:
+            return images
+        remap = self.undistorter.nearest if nearest else self.undistorter.rgb
+        return np.stack([remap(im) for im in images])
+
+    def clip_input(self, windows: VideoWindows, clip: dict, camera_poses) -> ClipInput:
+        record = f"clip {clip['annotation_uid']}"
+        frames, indices, times = windows.window(clip["t_start"], clip["t_end"], self.stride, record)
+        depth = masks = None
+        if self.video.depth_dir is not None:
+            depth_mm = _read_stack(self.video.depth_dir, indices, cv2.IMREAD_UNCHANGED, record)
+            depth = self._pinhole(depth_mm, nearest=True).astype(np.float32) / 1000.0
+        if self.video.mask_dir is not None:
+            ids = _instance_ids(self.video.mask_dir, clip["object"])
+            if ids:
+                labels = self._pinhole(_read_stack(self.video.mask_dir, indices, cv2.IMREAD_UNCHANGED, record), True)
+                masks = np.isin(labels, ids)
+        poses = camera_poses(self.video, indices) if camera_poses else None
+        return ClipInput(clip_id=clip["clip_id"], object_name=clip["object"] or "", frames=self._pinhole(frames, False),
+                         timestamps=times, intrinsics=self.intrinsics, depth=depth, masks=masks,
+                         world_from_camera=poses, dataset=clip["dataset"])
+
+
+def _with_intrinsics(clip: dict, k: Intrinsics | None) -> dict:
+    if k is None:
+        return clip
+    base = clip["intrinsics"] or {"model": "pinhole", "params": None}
+    return {**clip, "intrinsics": {**base, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}}
+
+
+def extract_video(video: VideoSource, clips: list[dict], backends: Backends, config: IngestConfig,
+                  estimate_intrinsics, camera_poses) -> tuple[list[dict], list[dict]]:
+    """(clips rows with the intrinsics used, trajectories rows) for the clips of one video."""
+    intrinsics = None
+    if video.camera is None:
+        try:
+            intrinsics = estimate_intrinsics(video)
+        except ExtractionError as exc:  # the paper's rule: no intrinsics, no clips from this video
+            return clips, [failed_row(SimpleNamespace(clip_id=c["clip_id"], dataset=c["dataset"]), exc, backends)
+                           for c in clips]
+    shared = VideoClips(video, config.target_fps, intrinsics)
+    traj_rows = []
+    with VideoWindows(video.path, video.fps) as windows:
+        for clip in sorted(clips, key=lambda c: c["t_start"]):
+            clip_in = shared.clip_input(windows, clip, camera_poses)
+            try:
+                traj_rows.append(extract(clip_in, backends).row())
+            except ExtractionError as exc:
+                traj_rows.append(failed_row(clip_in, exc, backends))
+    return [_with_intrinsics(c, shared.intrinsics) for c in clips], traj_rows
+
+
+def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, VideoSource], config: IngestConfig,
+                 run_id: str, flow_run_id: str | None = None, estimate_intrinsics=None, camera_poses=None) -> dict:
+    """Run and commit one unit; raises (after recording the failed attempt) when an input is unreadable."""
+    from tasks.camera.colmap import estimate_video_intrinsics
+    from tasks.ingest.poses import camera_poses as dataset_camera_poses
+
+    estimate_intrinsics = estimate_intrinsics or estimate_video_intrinsics
+    if camera_poses is None and config.extract.camera_motion == "slam":
+        camera_poses = dataset_camera_poses
+    backends = build_backends(config.extract)
+    unit_clips = [c for c in clips if c["video_id"] in unit.videos]
+    with lake.attempt(stage=STAGE, dataset=unit.dataset, shard=unit.shard, part=unit.part, run_id=run_id,
+                      flow_run_id=flow_run_id, rows_in=len(unit_clips), input_fingerprint=unit.fingerprint,
+                      params_version=config.version, videos=unit.videos) as att:
+        clip_rows, traj_rows = [], []
+        with att.timing("extract"):
+            for video_id in sorted(unit.videos):
+                mine = [c for c in unit_clips if c["video_id"] == video_id]
+                if not mine:
+                    continue
+                done_clips, done_traj = extract_video(videos[video_id], mine, backends, config,
+                                                      estimate_intrinsics, camera_poses)
+                clip_rows += [{**c, "shard": unit.shard} for c in done_clips]
+                traj_rows += done_traj
+        att.write("clips", from_rows("clips", clip_rows))
+        att.write("trajectories", from_rows("trajectories", traj_rows))
+    ok = sum(r["status"] == "ok" for r in traj_rows)
+    return {"dataset": unit.dataset, "shard": unit.shard, "part": unit.part, "clips": len(clip_rows), "ok": ok,
+            "failed": len(traj_rows) - ok}
