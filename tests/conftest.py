@@ -13,3 +13,23 @@ def lake(tmp_path):
     from egolake.lake import Lake
 
     return Lake(tmp_path / "lake")
+
+
+@pytest.fixture(scope="session")
+def small_corpus(tmp_path_factory):
+    """All four layouts, two actions each, small frames; readable failures on, file-level failures off
+    (those have their own tests). Generated once per test session."""
+    from tasks.synth import FailureRates, generate_all
+
+    out = tmp_path_factory.mktemp("corpus")
+    rates = FailureRates(static_object_narration=0.0, abrupt_camera_motion=0.0, textureless_view=0.0,
+                         malformed_annotation=0.0, corrupt_video=0.0)
+    generate_all(out, clips=2, seed=11, rates=rates, actions_per_video=2, pinhole_size=(160, 120),
+                 fisheye_size=160, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
+    return out
+
+
+def ground_truth(corpus, dataset: str, table: str):
+    import pyarrow.parquet as pq
+
+    return pq.read_table(corpus / "ground_truth" / dataset / f"{table}.parquet").to_pandas()

@@ -21,6 +21,7 @@ DETERMINERS = frozenset("a an the some his her their its my your another this th
                         "several any one".split())
 PREPOSITIONS = frozenset("from on onto in into with to at of over under inside across towards toward for using "
                          "near by off beside behind through and while then above below beneath along around next against".split())
+ADVERBS = frozenset("closer further again slowly quickly together apart back forward here there".split())
 SUBJECTS = re.compile(r"^\s*(#\s*c\s+)?(c|the camera wearer|camera wearer|he|she|they|i)\s+", re.IGNORECASE)
 
 
@@ -44,6 +45,10 @@ def lemmatize_verb(word: str) -> str:
     return w
 
 
+def _ends_noun_phrase(word: str) -> bool:
+    return word in PREPOSITIONS or word in PARTICLES or word in ADVERBS or (word.endswith("ly") and len(word) > 4)
+
+
 def strip_subject(text: str) -> str:
     text = re.sub(r"#\s*(unsure|summary)\b", "", text, flags=re.IGNORECASE)
     text = SUBJECTS.sub("", text.strip())
@@ -65,7 +70,7 @@ def parse_narration(text: str) -> Parsed:
     while i < len(rest) and rest[i] in DETERMINERS:
         i += 1
     noun = []
-    while i < len(rest) and rest[i] not in PREPOSITIONS and rest[i] not in PARTICLES:
+    while i < len(rest) and not _ends_noun_phrase(rest[i]):
         noun.append(rest[i])
         i += 1
     obj = " ".join(noun) or None
