@@ -13,6 +13,7 @@ import numpy as np
 from tasks.extract.camera_motion import CameraMotion, ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion
 from tasks.extract.clip import ClipInput
 from tasks.extract.depth import SensorDepth
+from tasks.extract.depth_anything import DepthAnythingParams
 from tasks.extract.errors import BackendError
 from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
 from tasks.extract.track import KLTParams, KLTTracker, Tracks
@@ -72,14 +73,22 @@ class ExtractConfig:
     klt: KLTParams = field(default_factory=KLTParams)
     colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
+    depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
 
     def fingerprint(self) -> str:
         """Stable hash of every setting: the ledger's parameter version."""
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _depth_anything(config: ExtractConfig):
+    from tasks.extract.depth_anything import DepthAnythingDepth  # imports torch: only when chosen
+
+    return DepthAnythingDepth(config.depth_anything)
+
+
 FACTORIES: dict[str, dict[str, Callable[[ExtractConfig], object]]] = {
-    "depth": {"sensor": lambda config: SensorDepth()},
+    "depth": {"sensor": lambda config: SensorDepth(),
+              "depth-anything": lambda config: _depth_anything(config)},
     "segmenter": {"oracle": lambda config: OracleSegmenter(),
                   "motion": lambda config: MotionSegmenter(config.motion)},
     "tracker": {"klt": lambda config: KLTTracker(config.klt)},

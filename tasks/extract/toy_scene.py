@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tasks.extract.clip import ClipInput, Intrinsics
-from tasks.extract.geometry import rigid, rotation_from_axis_angle, transform_points
+from tasks.extract.geometry import backproject, rigid, rotation_from_axis_angle, transform_points
 
 TEXEL_M = 0.002  # texture resolution on every surface
 LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])
@@ -184,8 +184,6 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
 def ground_truth(clip: ClipInput, world_from_object: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """DESIGN.md's ground truth: the centroid of the object's surface visible in frame 0, moved rigidly with the
     object, in the start camera; and the relative rotation R0 R_obj(t) R_obj(0)^T R0^T."""
-    from tasks.extract.geometry import backproject
-
     v, u = np.nonzero(clip.masks[0])
     surface_cam0 = backproject(np.stack([u, v], axis=1).astype(np.float64), clip.depth[0][v, u], clip.intrinsics)
     cam0_from_world = np.linalg.inv(clip.world_from_camera[0])
