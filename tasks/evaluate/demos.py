@@ -3,6 +3,7 @@
 observation before an action with that action, and carries the task's instruction as its LeRobot task string."""
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,8 +60,11 @@ def expert_episode(env: PickPlaceEnv, seed: int, noise: float) -> tuple[list[dic
 def record_demos(root: str | Path, tasks: list[Task], per_task: int, seed: int, *, noise: float = 1.0,
                  repo_id: str = "egolake/sim_pick_place", vcodec: str = "libsvtav1",
                  on_episode: Callable[[str, bool], None] | None = None) -> DemoSummary:
+    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    datasets.disable_progress_bars()  # one progress bar for the recording, not one per saved episode
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder otherwise prints its configuration for every video
     root = Path(root)
     if root.exists():
         raise EgolakeError(f"{root} exists; choose a new --out folder (or pass --overwrite)")

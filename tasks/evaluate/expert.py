@@ -21,6 +21,7 @@ CLOSE_STEPS = 4
 RELEASE_STEPS = 4
 REACHED = 0.008  # m
 YAW_REACHED = 0.06  # rad
+TRANSIT_PHASES = ("lift", "retreat")  # waypoints on the way somewhere: reaching them roughly is enough
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat", "done")
 
 
@@ -110,9 +111,9 @@ class ScriptedExpert:
             return self.phase_steps >= RELEASE_STEPS and self.env.gripper_opening() > 0.9
         if self.phase == "done":
             return False
-        return np.linalg.norm(pos_err) < REACHED * 2 ** (self.phase in ("lift", "retreat")) and (
-            abs(rot_err[2]) < YAW_REACHED or self.phase not in ("approach", "descend")
-        )
+        tolerance = 2 * REACHED if self.phase in TRANSIT_PHASES else REACHED
+        yaw_ok = abs(rot_err[2]) < YAW_REACHED or self.phase not in ("approach", "descend")
+        return bool(np.linalg.norm(pos_err) < tolerance) and yaw_ok
 
     def _advance(self) -> None:
         self.phase = PHASES[PHASES.index(self.phase) + 1]
