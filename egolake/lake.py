@@ -324,6 +324,26 @@ class Lake:
             )
         return pa.Table.from_pylist(rows, schema=LEDGER)
 
+    # ---------------------------------------------------------------- settings
+    def setting(self, name: str):
+        """A pinned setting's value, or None when it was never set."""
+        path = self._abs(f"_ledger/settings/{_check_key('setting', name)}.json")
+        return json.loads(self.fs.cat_file(path))["value"] if self.fs.exists(path) else None
+
+    def pinned(self, name: str, value):
+        """A setting that must never change for this lake once used (e.g. a dataset's shard count, which decides
+        every video's shard): returns the stored value, storing `value` on first use."""
+        rel = f"_ledger/settings/{_check_key('setting', name)}.json"
+        path = self._abs(rel)
+        if self.fs.exists(path):
+            stored = json.loads(self.fs.cat_file(path))["value"]
+            if stored != value:
+                raise LakeError(f"{self.url} already uses {name} = {stored!r}, not {value!r}: changing it would move "
+                                f"videos to other shards and duplicate them. Pass {stored!r} or use a new lake.")
+            return stored
+        self._publish_json(rel, {"name": name, "value": value})
+        return value
+
     # ---------------------------------------------------------------- runs
     def start_run(self, flow: str, parameters: dict | None = None, flow_run_id: str | None = None,
                   run_id: str | None = None) -> str:

@@ -52,6 +52,20 @@ CLIPS = pa.schema(
     ]
 )
 
+# Candidates an adapter dropped, with the reason and where (file, record, field): what the lake did not ingest.
+REJECTS = pa.schema(
+    [
+        field("dataset", string, False),
+        field("reason", string, False),
+        field("file", string, False),
+        field("record", string),
+        field("field", string),
+        field("message", string),
+        field("video_id", string),
+        field("annotation_uid", string),
+    ]
+)
+
 DIAGNOSTICS = pa.struct(
     [
         field("tracked_points", pa.list_(i32)),
@@ -178,13 +192,14 @@ RUNS = pa.schema(
 
 TABLES: dict[str, pa.Schema] = {
     "clips": CLIPS,
+    "rejects": REJECTS,
     "trajectories": TRAJECTORIES,
     "episodes": EPISODES,
     "norm_stats": NORM_STATS,
     "eval_results": EVAL_RESULTS,
 }
 
-TABLE_ZONE = {"clips": "bronze", "trajectories": "silver", "episodes": "gold", "norm_stats": "gold",
+TABLE_ZONE = {"clips": "bronze", "rejects": "bronze", "trajectories": "silver", "episodes": "gold", "norm_stats": "gold",
               "eval_results": "gold"}
 
 

@@ -33,7 +33,6 @@ from tasks.ingest.plan import STAGE, Unit
 class IngestConfig:
     extract: ExtractConfig = field(default_factory=ExtractConfig)
     target_fps: float = 15.0  # trajectories are sampled at about this rate (the original used 20 fps)
-    num_shards: int = 8
 
     @property
     def version(self) -> str:

@@ -1,0 +1,137 @@
+"""`egolake ingest`, `egolake rerun-failed`, and the ledger views `egolake runs` / `egolake shards`."""
+from __future__ import annotations
+
+from egolake.cli import add_lake_option
+from egolake.output import FORMATS
+
+DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
+
+
+def _add_extraction_options(p) -> None:
+    from tasks.curate.episodes import CurationParams
+
+    p.add_argument("--runner", default="threads:2",
+                   help="task runner: threads:N, processes:N, dask[:N], dask://HOST:PORT, ray (default %(default)s)")
+    p.add_argument("--fps", type=float, default=15.0, help="trajectory sampling rate (default %(default)s)")
+    p.add_argument("--segmenter", default="oracle", help="oracle | motion | grounded-sam")
+    p.add_argument("--depth", default="sensor", help="sensor | depth-anything")
+    p.add_argument("--tracker", default="klt", help="klt | cotracker")
+    p.add_argument("--camera-motion", default="colored-icp", help="colored-icp | slam")
+    p.add_argument("--bgts", type=float, default=CurationParams.delta_bgts, help="curation: drop when BGTS > this")
+    p.add_argument("--td", type=float, default=CurationParams.delta_td, help="curation: drop when travel distance > this (m)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("ingest", help="ingest source datasets into the lake (extraction + curation), incrementally")
+    add_lake_option(p)
+    p.add_argument("--source", action="append", required=True, metavar="DATASET=PATH",
+                   help=f"a dataset root, DATASET one of {', '.join(DATASETS)} (repeatable)")
+    p.add_argument("--shards", type=int, default=8, help="shards per dataset, fixed for a lake (default %(default)s)")
+    _add_extraction_options(p)
+    p.set_defaults(func=run_ingest)
+
+    p = sub.add_parser("rerun-failed", help="re-execute exactly the shards whose latest attempt failed")
+    add_lake_option(p)
+    p.add_argument("--run", help="only shards failed by this run id")
+    p.add_argument("--dataset", help="only this dataset")
+    _add_extraction_options(p)
+    p.set_defaults(func=run_rerun)
+
+    p = sub.add_parser("runs", help="the runs recorded in the lake's ledger")
+    add_lake_option(p)
+    p.add_argument("--format", choices=FORMATS, default="table")
+    p.set_defaults(func=run_runs)
+
+    p = sub.add_parser("shards", help="the latest attempt of every shard, with its error")
+    add_lake_option(p)
+    p.add_argument("--status", choices=("succeeded", "failed"))
+    p.add_argument("--stage")
+    p.add_argument("--dataset")
+    p.add_argument("--all-attempts", action="store_true", help="every attempt, not only the latest")
+    p.add_argument("--format", choices=FORMATS, default="table")
+    p.set_defaults(func=run_shards)
+
+
+def _sources(values: list[str]) -> dict[str, str]:
+    from pathlib import Path
+
+    from egolake.errors import EgolakeError
+
+    out = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        if not sep or name not in DATASETS:
+            raise EgolakeError(f"--source {value!r}: expected DATASET=PATH with DATASET one of {', '.join(DATASETS)}")
+        if not Path(path).is_dir():
+            raise EgolakeError(f"--source {value!r}: {path} is not a folder")
+        out[name] = str(Path(path).resolve())
+    return out
+
+
+def _extract_options(args) -> dict:
+    return {"segmenter": args.segmenter, "depth": args.depth, "tracker": args.tracker,
+            "camera_motion": args.camera_motion}
+
+
+def _run_flow(flow, runner: str, **params) -> int:
+    from flows.runners import task_runner
+
+    state = flow.with_options(task_runner=task_runner(runner))(**params, return_state=True)
+    if state.is_completed():
+        result = state.result()
+        print(f"run {result['run_id']}: {result['units']} units, {result['clips']} clips, "
+              f"{result['trajectories_ok']} trajectories extracted")
+        return 0
+    print(f"error: {state.message}")
+    return 1
+
+
+def run_ingest(args) -> int:
+    from egolake.lake import Lake
+    from flows.ingest import ingest
+
+    return _run_flow(ingest, args.runner, lake=Lake(args.lake).url, sources=_sources(args.source),
+                     num_shards=args.shards, target_fps=args.fps, extract=_extract_options(args),
+                     delta_bgts=args.bgts, delta_td=args.td)
+
+
+def run_rerun(args) -> int:
+    from egolake.lake import Lake
+    from flows.rerun_failed import rerun_failed
+    from tasks.ingest.stage import rerun_items
+
+    lake = Lake(args.lake)
+    if not rerun_items(lake, args.run, args.dataset):
+        print("nothing to rerun: no shard's latest attempt failed")
+        return 0
+    return _run_flow(rerun_failed, args.runner, lake=lake.url, run=args.run, dataset=args.dataset,
+                     target_fps=args.fps, extract=_extract_options(args), delta_bgts=args.bgts, delta_td=args.td)
+
+
+def run_runs(args) -> int:
+    from egolake import catalog, output
+    from egolake.lake import Lake
+
+    with catalog.connect(Lake(args.lake)) as con:
+        table = catalog.query(con, "SELECT run_id, flow, status, started_at, finished_at, shards_total, "
+                                   "shards_failed, rows_out, attempts FROM runs ORDER BY started_at")
+    output.print_table(table, title="runs", fmt=args.format)
+    return 0
+
+
+def run_shards(args) -> int:
+    from egolake import catalog, output
+    from egolake.lake import Lake
+
+    where = [] if args.all_attempts else ["latest"]
+    for column in ("status", "stage", "dataset"):
+        value = getattr(args, column)
+        if value:
+            where.append(f"{column} = '{value.replace(chr(39), chr(39) * 2)}'")
+    sql = ("SELECT stage, dataset, shard, part, attempt, status, rows_in, rows_out, round(duration_s, 2) AS seconds, "
+           "run_id, error_type, error_message FROM shards"
+           + (f" WHERE {' AND '.join(where)}" if where else "") + " ORDER BY stage, dataset, shard, part, attempt")
+    with catalog.connect(Lake(args.lake)) as con:
+        table = catalog.query(con, sql)
+    output.print_table(table, title="shards", fmt=args.format)
+    return 0

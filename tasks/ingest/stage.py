@@ -1,0 +1,89 @@
+"""Ingest steps as plain functions (the Prefect flows in flows/ wire them): plan a dataset, extract a unit, and
+find what a rerun must redo. Each step reads and commits through the lake, so each can run alone."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from egolake.errors import EgolakeError
+from egolake.lake import Lake
+from schemas import from_rows
+from tasks.adapters import list_candidates
+from tasks.adapters.base import VideoSource
+from tasks.ingest.plan import STAGE as EXTRACT_STAGE
+from tasks.ingest.plan import Unit, failed_units, plan_units
+
+PLAN_STAGE = "plan"
+
+
+@dataclass
+class DatasetPlan:
+    dataset: str
+    root: str
+    units: list[Unit]
+    clips: list[dict] = field(repr=False)
+    videos: dict[str, VideoSource] = field(repr=False)
+    candidates: int = 0
+    rejected: int = 0
+
+    def clips_of(self, unit: Unit) -> list[dict]:
+        return [c for c in self.clips if c["video_id"] in unit.videos]
+
+    def videos_of(self, unit: Unit) -> dict[str, VideoSource]:
+        return {v: self.videos[v] for v in unit.videos}
+
+
+def plan_dataset(lake: Lake, dataset: str, root: str | Path, num_shards: int | None, run_id: str,
+                 flow_run_id: str | None = None, plan_new: bool = True) -> DatasetPlan:
+    """List candidates from the dataset's annotations, commit the dropped ones (with reasons) and plan the units
+    that are new or changed (`plan_new=False`: none, the caller adds the units, as a rerun does)."""
+    num_shards = num_shards or lake.setting(f"shards.{dataset}")
+    if not num_shards:
+        raise EgolakeError(f"no shard count for {dataset}: pass num_shards (first ingest of this dataset)")
+    num_shards = lake.pinned(f"shards.{dataset}", num_shards)
+    with lake.attempt(stage=PLAN_STAGE, dataset=dataset, shard=0, run_id=run_id, flow_run_id=flow_run_id) as att:
+        found = list_candidates(dataset, root)  # inside the attempt: an unreadable source is a recorded failure
+        att.rows_in = len(found.clips) + len(found.rejects)
+        att.write("rejects", from_rows("rejects", [vars(r) for r in found.rejects]))
+    fingerprints = {v: s.fingerprint for v, s in found.videos.items()}
+    units = plan_units(lake, dataset, fingerprints, num_shards) if plan_new else []
+    return DatasetPlan(dataset, str(root), units, found.clips, found.videos, len(found.clips), len(found.rejects))
+
+
+@dataclass(frozen=True)
+class RerunItem:
+    stage: str
+    dataset: str
+    shard: int
+    part: str
+    videos: dict[str, str]
+    source: str | None  # the dataset root the failed run ingested from
+
+
+def rerun_items(lake: Lake, run_id: str | None = None, dataset: str | None = None) -> list[RerunItem]:
+    """The units whose latest attempt failed, with the source root recorded by the run that failed them."""
+    runs = {r["run_id"]: r for r in lake.runs().to_pylist()}
+    items = []
+    for m in failed_units(lake, run_id, dataset):
+        params = json.loads((runs.get(m["run_id"]) or {}).get("parameters") or "{}")
+        source = (params.get("sources") or {}).get(m["dataset"])
+        items.append(RerunItem(m["stage"], m["dataset"], m["shard"], m["part"], m.get("videos") or {}, source))
+    return items
+
+
+def replan_failed(lake: Lake, items: list[RerunItem], run_id: str) -> dict[str, DatasetPlan]:
+    """One plan per dataset whose units are exactly the failed extract units, at their inputs' current
+    fingerprints (the input may have been repaired since)."""
+    plans: dict[str, DatasetPlan] = {}
+    for item in items:
+        if item.stage != EXTRACT_STAGE:
+            continue
+        if item.source is None:
+            raise EgolakeError(f"cannot rerun {item.dataset} shard {item.shard}: its run recorded no source path")
+        if item.dataset not in plans:
+            plans[item.dataset] = plan_dataset(lake, item.dataset, item.source, None, run_id, plan_new=False)
+        plan = plans[item.dataset]
+        current = {v: plan.videos[v].fingerprint for v in item.videos if v in plan.videos}
+        plan.units.append(Unit(item.dataset, item.shard, item.part, current, "failed"))
+    return plans
