@@ -33,3 +33,20 @@ def ground_truth(corpus, dataset: str, table: str):
     import pyarrow.parquet as pq
 
     return pq.read_table(corpus / "ground_truth" / dataset / f"{table}.parquet").to_pandas()
+
+
+@pytest.fixture(scope="session")
+def prefect_api():
+    """One temporary Prefect server for the session; subprocesses reach it through PREFECT_API_URL."""
+    from prefect.settings import PREFECT_API_URL
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
+        url = PREFECT_API_URL.value()
+        previous = os.environ.get("PREFECT_API_URL")
+        os.environ["PREFECT_API_URL"] = url
+        yield url
+        if previous is None:
+            os.environ.pop("PREFECT_API_URL", None)
+        else:
+            os.environ["PREFECT_API_URL"] = previous

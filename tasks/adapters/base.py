@@ -44,6 +44,9 @@ class VideoSource:
     device_offset_ns: int | None = None
     t_device_camera: tuple | None = None  # 4x4 as nested tuples
     extras: dict = field(default_factory=dict)
+    # why the file cannot be read, found while listing: the unit that owns the video fails with it (and a rerun
+    # retries it once repaired), rather than its clips silently disappearing from the plan
+    unreadable: str | None = None
 
     @property
     def depth_dir(self) -> Path | None:
@@ -159,16 +162,16 @@ def as_bool(value, file, record, field_name) -> bool:
     raise InputError(file, record, field_name, f"expected a boolean or '0'/'1', got {value!r}")
 
 
-def video_size(path: Path) -> tuple[int, int]:
-    """Frame size from the container header (no decoding)."""
+def probe_video(path: Path) -> tuple[int, int, str | None]:
+    """(width, height, None) from the container header without decoding, or (0, 0, problem)."""
     import av
 
     try:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
-            return stream.codec_context.width, stream.codec_context.height
-    except (av.error.FFmpegError, IndexError) as exc:
-        raise InputError(path, None, None, f"unreadable video: {exc}") from exc
+            return stream.codec_context.width, stream.codec_context.height, None
+    except (av.error.FFmpegError, IndexError, OSError) as exc:
+        return 0, 0, f"unreadable video: {exc}"
 
 
 def window(t: float) -> tuple[float, float]:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from egolake.errors import InputError
 from tasks.adapters import aria
-from tasks.adapters.base import Candidates, VideoSource, video_size, as_bool, as_float, load_json, video_fingerprint, window
+from tasks.adapters.base import Candidates, VideoSource, probe_video, as_bool, as_float, load_json, video_fingerprint, window
 from tasks.adapters.language import manipulation_reject, parse_narration
 
 DATASET = "egoexo4d"
@@ -81,13 +81,14 @@ def _video_source(root: Path, take: dict, takes_path: Path, index: int, annotati
     cam, video_path = _ego_video(root, take, takes_path, index)
     if not video_path.exists():
         raise InputError(video_path, take["take_uid"], None, "ego video file not found")
-    width, height = video_size(video_path)
-    camera, t_dc = aria.read_rgb_calibration(video_path.parents[1] / "trajectory" / "online_calibration.jsonl", width)
+    width, height, unreadable = probe_video(video_path)
+    # the calibration rotation needs the frame width: an unreadable video has none, its unit fails later
+    camera, t_dc = aria.read_rgb_calibration(video_path.parents[1] / "trajectory" / "online_calibration.jsonl", width or 1)
     pose_file = _camera_pose_file(root, take["take_uid"])
     return VideoSource(
         dataset=DATASET, video_id=take["take_uid"], path=video_path, fps=30.0, width=width, height=height,
         camera=camera, fingerprint=video_fingerprint(video_path, annotations),
-        t_device_camera=tuple(map(tuple, t_dc)),
+        t_device_camera=tuple(map(tuple, t_dc)), unreadable=unreadable,
         extras={"take_name": take.get("take_name"), "aria_camera": cam,
                 "camera_pose_file": str(pose_file) if pose_file else None},
     )

@@ -11,7 +11,7 @@ import pandas as pd
 
 from egolake.errors import InputError
 from tasks.adapters import aria
-from tasks.adapters.base import Candidates, VideoSource, video_size, as_float, video_fingerprint
+from tasks.adapters.base import Candidates, VideoSource, probe_video, as_float, video_fingerprint
 from tasks.adapters.language import manipulation_reject, parse_narration
 
 DATASET = "hdepic"
@@ -34,14 +34,15 @@ def _video_source(root: Path, participant: str, video_id: str, rows: list) -> Vi
     video_path = root / "Videos" / participant / f"{video_id}.mp4"
     if not video_path.exists():
         raise InputError(video_path, video_id, None, "video file not found")
-    width, height = video_size(video_path)
+    width, height, unreadable = probe_video(video_path)
     slam = _slam_dir(root, participant, video_id)
-    camera, t_dc = aria.read_rgb_calibration(slam / "online_calibration.jsonl", width)
+    # the calibration rotation needs the frame width: an unreadable video has none, its unit fails later
+    camera, t_dc = aria.read_rgb_calibration(slam / "online_calibration.jsonl", width or 1)
     return VideoSource(
         dataset=DATASET, video_id=video_id, path=video_path, fps=30.0, width=width, height=height, camera=camera,
         fingerprint=video_fingerprint(video_path, rows), slam_trajectory=slam / "closed_loop_trajectory.csv",
         device_offset_ns=aria.read_device_offset_ns(video_path.with_name(f"{video_id}_mp4_to_vrs_time_ns.csv")),
-        t_device_camera=tuple(map(tuple, t_dc)), extras={"participant": participant},
+        t_device_camera=tuple(map(tuple, t_dc)), unreadable=unreadable, extras={"participant": participant},
     )
 
 

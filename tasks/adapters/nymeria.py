@@ -10,7 +10,7 @@ import pandas as pd
 
 from egolake.errors import InputError
 from tasks.adapters import aria
-from tasks.adapters.base import Candidates, VideoSource, video_size, as_float, load_json, video_fingerprint
+from tasks.adapters.base import Candidates, VideoSource, probe_video, as_float, load_json, video_fingerprint
 from tasks.adapters.language import manipulation_reject, parse_narration
 
 DATASET = "nymeria"
@@ -28,14 +28,15 @@ def _video_source(seq: Path, rows: list) -> VideoSource:
     video_path = data / "data.mp4"
     if not video_path.exists():
         raise InputError(video_path, seq.name, None, "head RGB export (vrs_to_mp4) not found")
-    width, height = video_size(video_path)
+    width, height, unreadable = probe_video(video_path)
     slam = seq / "recording_head" / "mps" / "slam"
-    camera, t_dc = aria.read_rgb_calibration(slam / "online_calibration.jsonl", width)
+    # the calibration rotation needs the frame width: an unreadable video has none, its unit fails later
+    camera, t_dc = aria.read_rgb_calibration(slam / "online_calibration.jsonl", width or 1)
     return VideoSource(
         dataset=DATASET, video_id=seq.name, path=video_path, fps=fps, width=width, height=height, camera=camera,
         fingerprint=video_fingerprint(video_path, rows), slam_trajectory=slam / "closed_loop_trajectory.csv",
         device_offset_ns=aria.read_device_offset_ns(data / "data_mp4_to_vrs_time_ns.csv"),
-        t_device_camera=tuple(map(tuple, t_dc)),
+        t_device_camera=tuple(map(tuple, t_dc)), unreadable=unreadable,
     )
 
 

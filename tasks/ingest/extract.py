@@ -109,6 +109,8 @@ def _with_intrinsics(clip: dict, k: Intrinsics | None) -> dict:
 def extract_video(video: VideoSource, clips: list[dict], backends: Backends, config: IngestConfig,
                   estimate_intrinsics, camera_poses) -> tuple[list[dict], list[dict]]:
     """(clips rows with the intrinsics used, trajectories rows) for the clips of one video."""
+    if video.unreadable:
+        raise InputError(video.path, video.video_id, None, video.unreadable)
     intrinsics = None
     if video.camera is None:
         try:
