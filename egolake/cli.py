@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display (synth, evaluate)
     args = build_parser().parse_args(argv)
     try:
         code = args.func(args)

@@ -20,6 +20,13 @@ class VideoWindows:
         except (av.error.FFmpegError, IndexError, OSError) as exc:
             raise InputError(self.path, None, None, f"cannot open video: {exc}") from exc
         self.stream.thread_type = "AUTO"
+        self._frames = None  # the running decoder, kept across windows read in time order
+        self._pending = None  # a frame decoded past the previous window's end
+        self._position = -1  # index of the last frame taken from the decoder
+
+    # Windows of one video are read in time order; re-seeking for a window that starts shortly after the previous
+    # one would go back to a keyframe and decode the same frames again.
+    RESEEK_FRAMES = 60
 
     def __enter__(self) -> "VideoWindows":
         return self
@@ -35,14 +42,22 @@ class VideoWindows:
         last = int(np.floor(t_end * self.fps + 1e-6))
         frames, indices = [], []
         try:
-            self.container.seek(max(0, int(first / self.fps / self.stream.time_base)), stream=self.stream,
-                                backward=True, any_frame=False)
-            for frame in self.container.decode(self.stream):
+            if self._frames is None or not (self._position < first <= self._position + self.RESEEK_FRAMES):
+                self.container.seek(max(0, int(first / self.fps / self.stream.time_base)), stream=self.stream,
+                                    backward=True, any_frame=False)
+                self._frames, self._pending = self.container.decode(self.stream), None
+            while True:
+                frame = self._pending if self._pending is not None else next(self._frames, None)
+                self._pending = None
+                if frame is None:
+                    break
                 k = int(round(frame.time * self.fps))
+                if k > last:
+                    self._pending = frame  # the next window may start here
+                    break
+                self._position = k
                 if k < first or (k - first) % stride:
                     continue
-                if k > last:
-                    break
                 frames.append(frame.to_ndarray(format="rgb24"))
                 indices.append(k)
         except av.error.FFmpegError as exc:
