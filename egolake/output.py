@@ -55,12 +55,15 @@ def print_table(table: pa.Table, title: str | None = None, fmt: str = "table") -
         from rich.console import Console
         from rich.table import Table
 
-        view = Table(title=title, title_justify="left", show_lines=False)
+        console = Console(width=200)
+        if title:  # above the table, not as its caption: a caption wraps at the table's width
+            console.print(f"[bold]{title}[/bold]")
+        view = Table(show_lines=False)
         for name in table.column_names:
             view.add_column(name, overflow="fold")
         for row in table.to_pylist():
             view.add_row(*(_cell(row[name]) for name in table.column_names))
-        Console(width=200).print(view)
+        console.print(view)
         if not table.num_rows:
             print("(no rows)")
 
