@@ -89,6 +89,6 @@ def test_missing_inputs_and_unknown_backends_are_named(short_clip):
         extract(bare, build_backends())
     with pytest.raises(MissingInputError, match="'oracle' needs object masks"):
         extract(dataclasses.replace(bare, depth=short_clip.depth), build_backends())
-    with pytest.raises(BackendError, match="unknown tracker backend 'spatracker'; known: klt"):
+    with pytest.raises(BackendError, match="unknown tracker backend 'spatracker'; known: cotracker, klt"):
         build_backends(ExtractConfig(tracker="spatracker"))
     assert issubclass(BackendError, ExtractionError)

@@ -10,11 +10,14 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from tasks.extract.action import NarrationBoundsParams, OpenAIBoundsParams
 from tasks.extract.camera_motion import CameraMotion, ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion
 from tasks.extract.clip import ClipInput
+from tasks.extract.cotracker import CoTrackerParams
 from tasks.extract.depth import SensorDepth
 from tasks.extract.depth_anything import DepthAnythingParams
 from tasks.extract.errors import BackendError
+from tasks.extract.grounded_sam import GroundedSamParams
 from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
 from tasks.extract.track import KLTParams, KLTTracker, Tracks
 
@@ -53,8 +56,9 @@ class PipelineParams:
     max_background_points: int = 400
     mask_erosion_px: int = 2  # object points keep off the silhouette, where depth mixes object and table
     background_margin_px: int = 8  # background points and clouds keep this far from the object
-    min_mask_pixels: int = 30
-    min_object_points: int = 10
+    min_mask_pixels: int = 12  # small objects in egocentric views: a 512 px Aria frame shows an apple in ~50 px
+    min_object_points: int = 6  # 3 make a rigid fit; twice that leaves RANSAC a choice
+    min_sampled_points: int = 40  # erode small masks less until this many start points (or as many as there are)
     min_kept_fraction: float = 0.5  # the original drops a clip when a frame keeps under half the start points
     min_background_points: int = 10
     rotation_inlier_m: float = 0.01  # RANSAC inlier distance of the rigid object fit
@@ -74,6 +78,12 @@ class ExtractConfig:
     colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
     depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
+    grounded_sam: GroundedSamParams = field(default_factory=GroundedSamParams)
+    cotracker: CoTrackerParams = field(default_factory=CoTrackerParams)
+    # stage 1 (temporal bounds), built apart with tasks.extract.action.build_action: it runs before decoding
+    action: str = "narration"
+    narration_bounds: NarrationBoundsParams = field(default_factory=NarrationBoundsParams)
+    openai: OpenAIBoundsParams = field(default_factory=OpenAIBoundsParams)
 
     def fingerprint(self) -> str:
         """Stable hash of every setting: the ledger's parameter version."""
@@ -86,12 +96,26 @@ def _depth_anything(config: ExtractConfig):
     return DepthAnythingDepth(config.depth_anything)
 
 
+def _grounded_sam(config: ExtractConfig):
+    from tasks.extract.grounded_sam import GroundedSamSegmenter  # imports torch: only when chosen
+
+    return GroundedSamSegmenter(config.grounded_sam)
+
+
+def _cotracker(config: ExtractConfig):
+    from tasks.extract.cotracker import CoTrackerTracker  # imports torch: only when chosen
+
+    return CoTrackerTracker(config.cotracker)
+
+
 FACTORIES: dict[str, dict[str, Callable[[ExtractConfig], object]]] = {
     "depth": {"sensor": lambda config: SensorDepth(),
               "depth-anything": lambda config: _depth_anything(config)},
     "segmenter": {"oracle": lambda config: OracleSegmenter(),
-                  "motion": lambda config: MotionSegmenter(config.motion)},
-    "tracker": {"klt": lambda config: KLTTracker(config.klt)},
+                  "motion": lambda config: MotionSegmenter(config.motion),
+                  "grounded-sam": _grounded_sam},
+    "tracker": {"klt": lambda config: KLTTracker(config.klt),
+                "cotracker": _cotracker},
     "camera_motion": {"colored-icp": lambda config: ColoredICPCameraMotion(config.colored_icp),
                       "slam": lambda config: SlamCameraMotion()},
 }

@@ -1,0 +1,380 @@
+"""Stage 1, temporal bounds of the action: refine a candidate window into the [t_start, t_end] that extraction runs on.
+
+The language half of stage 1 (verb and object lemmas, instruction text, candidate filters) is
+`tasks.adapters.language`; adapters set the candidate window: the dataset's segment where it has one, else the
+original's [t - 2 s, t + 2 s) around the narration time. A backend here sees that decoded window and answers:
+
+- `narration`: a dataset segment is kept as is; a window around a narration time is trimmed to where the object
+  (or, without a mask, anything the camera's own motion does not explain) moves: `trim_to_motion`.
+- `openai`: any OpenAI-compatible chat-completions endpoint with the EgoScaler prompt: 8 frames 0.5 s apart, each
+  with its index drawn on it, plus the narration and the object; the answer `start frame: i, end frame: j` maps back
+  to [time of frame i, time of frame j], `invalid` rejects the candidate.
+
+Build once per worker with `build_action(config)` (an `ExtractConfig`), then `backend.refine(window)` per clip.
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+import json
+import os
+import re
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import cv2
+import numpy as np
+
+from egolake.errors import EgolakeError
+from tasks.extract.clip import ClipInput
+from tasks.extract.errors import BackendError, ExtractionError
+
+
+class VLMResponseError(ExtractionError):
+    """The VLM answered neither `start frame: i, end frame: j` (with 0 <= i < j < frames) nor `invalid`."""
+
+
+class EndpointError(EgolakeError):
+    """The chat-completions endpoint cannot be reached or fails (HTTP error, timeout, malformed JSON). Not a
+    per-clip failure: it stops the unit, so that `rerun-failed` retries it once the endpoint is back."""
+
+
+@dataclass
+class ActionWindow:
+    """A decoded candidate window. frames (T, H, W, 3) uint8 RGB, timestamps (T,) s. `from_segment`: the bounds are a
+    dataset's action segment (not a window around a narration time). Optional motion evidence: `mask` (H, W) or
+    (T, H, W) bool of the object, `flow_magnitude` (T-1, H, W) or (T-1,) per-step motion."""
+
+    clip_id: str
+    narration: str
+    object_name: str
+    frames: np.ndarray
+    timestamps: np.ndarray
+    from_segment: bool = False
+    mask: np.ndarray | None = None
+    flow_magnitude: np.ndarray | None = None
+
+    @classmethod
+    def from_clip(cls, clip: ClipInput, narration: str, from_segment: bool = False) -> "ActionWindow":
+        """The window of a decoded candidate clip (its shipped masks, if any, as motion evidence)."""
+        return cls(clip_id=clip.clip_id, narration=narration, object_name=clip.object_name, frames=clip.frames,
+                   timestamps=clip.timestamps, from_segment=from_segment, mask=clip.masks)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    t_start: float
+    t_end: float
+    valid: bool = True  # False: the backend judged the candidate not an interaction (reject it, `detail` says why)
+    detail: str = ""
+
+
+class ActionBoundsBackend(Protocol):
+    name: str
+
+    def refine(self, window: ActionWindow) -> Bounds:
+        """Refined bounds inside the window, or Bounds(valid=False) to reject the candidate."""
+
+
+def trim_clip(clip: ClipInput, bounds: Bounds) -> ClipInput:
+    """The frames of `clip` inside [t_start, t_end] (at least 2), every per-frame array beside them sliced alike."""
+    keep = np.nonzero((clip.timestamps >= bounds.t_start - 1e-6) & (clip.timestamps <= bounds.t_end + 1e-6))[0]
+    if len(keep) < 2:
+        raise ExtractionError(f"clip {clip.clip_id}: refined window [{bounds.t_start:.3f}, {bounds.t_end:.3f}] s "
+                              f"holds {len(keep)} frame(s), fewer than 2")
+    part = slice(keep[0], keep[-1] + 1)
+    per_frame = {f.name: getattr(clip, f.name)[part] for f in dataclasses.fields(clip)
+                 if isinstance(getattr(clip, f.name), np.ndarray) and len(getattr(clip, f.name)) == clip.num_frames}
+    return dataclasses.replace(clip, **per_frame)  # every per-frame array (frames, depth, masks, poses, ...)
+
+
+# ---------------------------------------------------------------------------------------------------- narration
+
+
+@dataclass(frozen=True)
+class NarrationBoundsParams:
+    analysis_max_side: int = 160  # frames are downscaled to this for the flow
+    relative_threshold: float = 0.3  # active: energy above baseline + this share of (peak - baseline)
+    min_peak_px: float = 0.5  # a peak under this (px per step at analysis scale) is no motion: keep the window
+    padding_s: float = 0.25  # kept on both sides of the active span
+    min_duration_s: float = 0.5  # the original's shortest trajectory (11 frames at 20 fps)
+    mask_dilation_px: int = 15  # the start-frame mask grows this much (analysis scale): the object moves off it
+
+
+def _gray_small(frames: np.ndarray, max_side: int) -> tuple[list[np.ndarray], float]:
+    height, width = frames.shape[1:3]
+    scale = min(1.0, max_side / max(height, width))
+    size = (max(8, round(width * scale)), max(8, round(height * scale)))
+    return [cv2.resize(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA) for f in frames], scale
+
+
+def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magnitude: np.ndarray | None = None,
+                  params: NarrationBoundsParams = NarrationBoundsParams()) -> np.ndarray:
+    """(T-1,) motion per step. With `flow_magnitude` given it is used directly (averaged over the mask when there is
+    one). Otherwise dense flow between consecutive (downscaled) frames minus the affine flow field that explains most
+    of it (`camera_flow`, a cheap stand-in for the camera's own motion), summarised by its 90th percentile inside
+    the dilated object mask (the object moves off its start mask, and the dilation takes in background), or without
+    a mask by its 95th percentile over the image (the manipulated object covers a small part of it)."""
+    if flow_magnitude is not None:
+        flow_magnitude = np.asarray(flow_magnitude, dtype=np.float64)
+        if flow_magnitude.ndim == 1:
+            return flow_magnitude
+        if mask is None:
+            return flow_magnitude.reshape(len(flow_magnitude), -1).mean(axis=1)
+        mask = np.asarray(mask, bool)
+        masks = np.broadcast_to(mask[:len(flow_magnitude)] if mask.ndim == 3 else mask, flow_magnitude.shape)
+        return np.array([m[s].mean() if s.any() else 0.0 for m, s in zip(flow_magnitude, masks)])
+    gray, scale = _gray_small(frames, params.analysis_max_side)
+    regions = None
+    if mask is not None:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * params.mask_dilation_px + 1,) * 2)
+        size = gray[0].shape[::-1]
+        stack = np.asarray(mask, bool)
+        stack = stack if stack.ndim == 3 else np.broadcast_to(stack, (len(frames), *stack.shape))
+        regions = [cv2.dilate(cv2.resize(m.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST), kernel) > 0
+                   for m in stack]
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    height, width = gray[0].shape
+    v, u = np.mgrid[0:height, 0:width]
+    design = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1).astype(np.float64)
+    energy = np.zeros(len(frames) - 1)
+    for k in range(len(frames) - 1):
+        flow = dis.calc(gray[k], gray[k + 1], None).reshape(-1, 2).astype(np.float64)
+        residual = np.linalg.norm(flow - camera_flow(design, flow), axis=1)
+        if regions is not None:
+            region = regions[k].ravel()
+            energy[k] = np.percentile(residual[region], 90) if region.any() else 0.0
+        else:
+            energy[k] = np.percentile(residual, 95)
+    return energy
+
+
+def camera_flow(design: np.ndarray, flow: np.ndarray, stride: int = 3) -> np.ndarray:
+    """The camera-induced part of a dense flow, (P, 2): an affine motion field fitted by least squares on a pixel
+    subsample, refitted once on the pixels it explains best (half of them), so that the moving object and the hand
+    do not pull it."""
+    sample = np.arange(0, len(flow), stride)
+    a, b = design[sample], flow[sample]
+    model = np.linalg.lstsq(a, b, rcond=None)[0]
+    error = np.linalg.norm(a @ model - b, axis=1)
+    keep = error <= np.median(error)
+    if keep.sum() >= 6:
+        model = np.linalg.lstsq(a[keep], b[keep], rcond=None)[0]
+    return design @ model
+
+
+def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
+                   params: NarrationBoundsParams = NarrationBoundsParams()) -> tuple[float, float, str]:
+    """(t_start, t_end, detail): the contiguous span of steps around the motion peak whose (3-step smoothed) energy
+    exceeds the threshold, padded, at least `min_duration_s`, inside the window. Without a clear peak the whole
+    window is kept."""
+    timestamps = np.asarray(timestamps, dtype=np.float64)
+    first, last = float(timestamps[0]), float(timestamps[-1])
+    energy = np.asarray(energy, dtype=np.float64)
+    if len(energy) != len(timestamps) - 1:
+        raise ValueError(f"energy has {len(energy)} steps for {len(timestamps)} frames")
+    smooth = np.convolve(np.pad(energy, 1, mode="edge"), np.ones(3) / 3, mode="valid")
+    peak = int(np.argmax(smooth))
+    if smooth[peak] < params.min_peak_px:
+        return first, last, f"no motion above {params.min_peak_px} px/step: window kept"
+    baseline = float(np.percentile(smooth, 20))
+    active = smooth >= baseline + params.relative_threshold * (smooth[peak] - baseline)
+    lo = hi = peak
+    while lo > 0 and active[lo - 1]:
+        lo -= 1
+    while hi < len(active) - 1 and active[hi + 1]:
+        hi += 1
+    t_start = max(first, timestamps[lo] - params.padding_s)
+    t_end = min(last, timestamps[hi + 1] + params.padding_s)
+    if t_end - t_start < params.min_duration_s:
+        centre = 0.5 * (t_start + t_end)
+        half = 0.5 * min(params.min_duration_s, last - first)
+        centre = min(max(centre, first + half), last - half)
+        t_start, t_end = centre - half, centre + half
+    return float(t_start), float(t_end), f"motion steps {lo}..{hi} of {len(energy)}"
+
+
+class NarrationBounds:
+    name = "narration"
+
+    def __init__(self, params: NarrationBoundsParams = NarrationBoundsParams()):
+        self.params = params
+
+    def refine(self, window: ActionWindow) -> Bounds:
+        times = np.asarray(window.timestamps, dtype=np.float64)
+        if window.from_segment or len(times) < 3:
+            return Bounds(float(times[0]), float(times[-1]), True, "dataset segment" if window.from_segment else
+                          "window too short to refine")
+        energy = motion_energy(window.frames, window.mask, window.flow_magnitude, self.params)
+        t_start, t_end, detail = trim_to_motion(times, energy, self.params)
+        return Bounds(t_start, t_end, True, detail)
+
+
+# ------------------------------------------------------------------------------------------------------- openai
+
+
+@dataclass(frozen=True)
+class OpenAIBoundsParams:
+    base_url: str = ""  # e.g. http://127.0.0.1:8000/v1 ('' = $OPENAI_BASE_URL); '/chat/completions' is appended
+    model: str = ""  # e.g. gpt-4o, or the name a local server (vLLM, llama.cpp, Ollama) serves
+    api_key_env: str = "OPENAI_API_KEY"  # the key is read from this variable (never stored in the config)
+    num_frames: int = 8
+    spacing_s: float = 0.5
+    image_max_side: int = 512
+    jpeg_quality: int = 85
+    max_tokens: int = 32
+    temperature: float = 0.0
+    timeout_s: float = 120.0
+    retries: int = 2  # extra attempts on connection errors, timeouts and HTTP 429/5xx
+    retry_backoff_s: float = 1.0  # wait before retry k: this times 2 ** (k - 1), at most 8 s
+
+
+PROMPT = (
+    "You are shown {n} frames from an egocentric video, taken {spacing:g} s apart and numbered 0 to {last} in "
+    "the top-left corner of each frame. The camera wearer is performing this action: \"{narration}\". "
+    "The manipulated object is: \"{object}\".\n"
+    "Which numbered frame is the first where the object starts moving (the start of the action), and which is "
+    "the last one before it stops (the end of the action)? Answer in exactly this format:\n"
+    "start frame: i, end frame: j\n"
+    "where i < j are frame numbers. If the action or the object's motion is not visible in these frames, answer "
+    "exactly: invalid"
+)
+
+_ANSWER = re.compile(r"start\s*frame\s*[:=]?\s*(\d+)\s*[,;]?\s*(?:and\s+)?end\s*frame\s*[:=]?\s*(\d+)", re.IGNORECASE)
+
+
+def sample_times(timestamps: np.ndarray, num_frames: int, spacing_s: float) -> np.ndarray:
+    """Indices (num_frames,) into the window: frames `spacing_s` apart from its start (the original: 8 frames 0.5 s
+    apart from a 4 s window); a window too short for that spacing is spread evenly instead."""
+    times = np.asarray(timestamps, dtype=np.float64)
+    targets = times[0] + spacing_s * np.arange(num_frames)
+    if targets[-1] > times[-1] + 1e-6:
+        targets = np.linspace(times[0], times[-1], num_frames)
+    return np.abs(times[None, :] - targets[:, None]).argmin(axis=1)
+
+
+def indexed_jpeg(frame: np.ndarray, index: int, max_side: int, quality: int) -> str:
+    """Base64 JPEG of an RGB frame with its index drawn in the top-left corner (white on a black box)."""
+    height, width = frame.shape[:2]
+    scale = min(1.0, max_side / max(height, width))
+    image = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
+    if scale < 1.0:
+        image = cv2.resize(image, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA)
+    font_scale = max(0.5, image.shape[0] / 300)
+    thickness = max(1, round(font_scale * 2))
+    text = str(index)
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thickness)
+    pad = max(2, th // 3)
+    cv2.rectangle(image, (0, 0), (tw + 2 * pad, th + base + 2 * pad), (0, 0, 0), -1)
+    cv2.putText(image, text, (pad, th + pad), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (255, 255, 255), thickness,
+                cv2.LINE_AA)
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ExtractionError("cannot JPEG-encode a frame for the VLM")
+    return base64.b64encode(data.tobytes()).decode("ascii")
+
+
+def parse_answer(text: str, num_frames: int) -> tuple[int, int] | None:
+    """(i, j) from `start frame: i, end frame: j`; None for `invalid`; VLMResponseError for anything else."""
+    match = _ANSWER.search(text or "")
+    if match:
+        i, j = int(match.group(1)), int(match.group(2))
+        if not (0 <= i < j < num_frames):
+            raise VLMResponseError(f"VLM answer {text.strip()!r}: needs 0 <= start < end <= {num_frames - 1}")
+        return i, j
+    if re.search(r"\binvalid\b", text or "", re.IGNORECASE):
+        return None
+    raise VLMResponseError(f"VLM answer {(text or '').strip()[:200]!r} is neither 'start frame: i, end frame: j' "
+                           f"nor 'invalid'")
+
+
+class OpenAIBounds:
+    name = "openai"
+
+    def __init__(self, params: OpenAIBoundsParams):
+        base_url = params.base_url or os.environ.get("OPENAI_BASE_URL", "")
+        if not base_url:
+            raise BackendError("action backend 'openai' needs openai.base_url (or $OPENAI_BASE_URL), e.g. "
+                               "http://127.0.0.1:8000/v1")
+        if not params.model:
+            raise BackendError("action backend 'openai' needs openai.model, the model name the endpoint serves")
+        self.url = base_url.rstrip("/") + "/chat/completions"
+        self.params = params
+
+    def request_body(self, window: ActionWindow) -> dict:
+        p = self.params
+        picks = sample_times(window.timestamps, p.num_frames, p.spacing_s)
+        spacing = float(np.diff(np.asarray(window.timestamps)[picks]).mean()) if len(picks) > 1 else p.spacing_s
+        text = PROMPT.format(n=p.num_frames, spacing=round(spacing, 2), last=p.num_frames - 1,
+                             narration=window.narration, object=window.object_name)
+        content = [{"type": "text", "text": text}]
+        for index, k in enumerate(picks):
+            data = indexed_jpeg(window.frames[k], index, p.image_max_side, p.jpeg_quality)
+            content.append({"type": "image_url", "image_url": {"url": f"data:image/jpeg;base64,{data}"}})
+        return {"model": p.model, "messages": [{"role": "user", "content": content}],
+                "max_tokens": p.max_tokens, "temperature": p.temperature}
+
+    def complete(self, body: dict) -> str:
+        """POST the body, return the first choice's message text; EndpointError when the endpoint fails."""
+        p = self.params
+        headers = {"Content-Type": "application/json"}
+        key = os.environ.get(p.api_key_env, "") if p.api_key_env else ""
+        if key:
+            headers["Authorization"] = f"Bearer {key}"
+        data = json.dumps(body).encode()
+        last_error = ""
+        for attempt in range(p.retries + 1):
+            if attempt:
+                time.sleep(min(8.0, p.retry_backoff_s * 2 ** (attempt - 1)))
+            request = urllib.request.Request(self.url, data=data, headers=headers, method="POST")
+            try:
+                with urllib.request.urlopen(request, timeout=p.timeout_s) as response:
+                    payload = response.read()
+            except urllib.error.HTTPError as exc:
+                detail = exc.read()[:300].decode("utf-8", "replace")
+                last_error = f"HTTP {exc.code}: {detail}"
+                if exc.code == 429 or exc.code >= 500:
+                    continue
+                raise EndpointError(f"{self.url}: {last_error}") from exc
+            except (urllib.error.URLError, TimeoutError, ConnectionError) as exc:
+                last_error = f"{type(exc).__name__}: {getattr(exc, 'reason', exc)}"
+                continue
+            try:
+                return json.loads(payload)["choices"][0]["message"]["content"] or ""
+            except (ValueError, KeyError, IndexError, TypeError) as exc:
+                raise EndpointError(f"{self.url}: not a chat-completions response: {payload[:300]!r}") from exc
+        raise EndpointError(f"{self.url}: failed after {p.retries + 1} attempts: {last_error}")
+
+    def refine(self, window: ActionWindow) -> Bounds:
+        p = self.params
+        picks = sample_times(window.timestamps, p.num_frames, p.spacing_s)
+        answer = self.complete(self.request_body(window))
+        try:
+            parsed = parse_answer(answer, p.num_frames)
+        except VLMResponseError as exc:
+            raise VLMResponseError(f"clip {window.clip_id}: {exc}") from None
+        times = np.asarray(window.timestamps, dtype=np.float64)
+        if parsed is None:
+            return Bounds(float(times[0]), float(times[-1]), False, f"VLM: {answer.strip()[:200]}")
+        i, j = parsed
+        return Bounds(float(times[picks[i]]), float(times[picks[j]]), True, f"VLM: start frame {i}, end frame {j}")
+
+
+# ----------------------------------------------------------------------------------------------------- registry
+
+
+ACTION_FACTORIES: dict[str, Callable[[object], ActionBoundsBackend]] = {
+    "narration": lambda config: NarrationBounds(config.narration_bounds),
+    "openai": lambda config: OpenAIBounds(config.openai),
+}
+
+
+def build_action(config) -> ActionBoundsBackend:
+    """The stage-1 bounds backend named by `config.action` (an ExtractConfig)."""
+    name = config.action
+    if name not in ACTION_FACTORIES:
+        raise BackendError(f"unknown action backend {name!r}; known: {', '.join(sorted(ACTION_FACTORIES))}")
+    return ACTION_FACTORIES[name](config)

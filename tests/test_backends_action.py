@@ -1,0 +1,253 @@
+"""Stage 1 bounds: the `openai` backend against a local chat-completions server (http.server in a thread), and the
+`narration` backend's motion trimming of a window around a narration time."""
+import base64
+import dataclasses
+import json
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import cv2
+import numpy as np
+import pytest
+
+from tasks.extract import ExtractConfig
+from tasks.extract.action import (ActionWindow, Bounds, EndpointError, NarrationBoundsParams, OpenAIBoundsParams,
+                                  VLMResponseError, build_action, motion_energy, parse_answer, sample_times,
+                                  trim_clip, trim_to_motion)
+from tasks.extract.errors import BackendError, ExtractionError
+from tasks.extract.toy_scene import make_clip, smooth_texture
+
+FPS = 20.0
+
+
+class ChatServer:
+    """Speaks POST /v1/chat/completions; answers from a queue (a string is the message content, an int an HTTP
+    status, bytes a raw body) and records every request."""
+
+    def __init__(self):
+        self.requests, self.answers = [], []
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802
+                body = self.rfile.read(int(self.headers["Content-Length"]))
+                server.requests.append({"path": self.path, "headers": dict(self.headers), "body": json.loads(body)})
+                answer = server.answers.pop(0)
+                if isinstance(answer, int):
+                    self.send_response(answer)
+                    self.end_headers()
+                    self.wfile.write(b'{"error": {"message": "overloaded"}}')
+                    return
+                payload = answer if isinstance(answer, bytes) else json.dumps({
+                    "id": "chatcmpl-1", "object": "chat.completion", "model": "tiny-vlm",
+                    "choices": [{"index": 0, "finish_reason": "stop",
+                                 "message": {"role": "assistant", "content": answer}}]}).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(payload)))
+                self.end_headers()
+                self.wfile.write(payload)
+
+            def log_message(self, *args):
+                pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.fixture
+def server():
+    with ChatServer() as s:
+        yield s
+
+
+def _window(num_frames=80, t0=10.0, size=(48, 64)):
+    texture = (smooth_texture(np.random.default_rng(1), 128) * 255).astype(np.uint8)
+    frames = np.stack([texture[t % 40:t % 40 + size[0], t % 50:t % 50 + size[1]] for t in range(num_frames)])
+    return ActionWindow(clip_id="c1", narration="C picks up the cup from the table", object_name="cup",
+                        frames=frames, timestamps=t0 + np.arange(num_frames) / FPS)
+
+
+def _openai(server, **overrides):
+    params = OpenAIBoundsParams(base_url=server.url, model="tiny-vlm", retry_backoff_s=0.0, **overrides)
+    return build_action(dataclasses.replace(ExtractConfig(action="openai"), openai=params))
+
+
+def test_openai_sends_the_egoscaler_prompt_and_maps_frames_back_to_times(server, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
+    server.answers.append("start frame: 2, end frame: 5")
+    window = _window()
+    bounds = _openai(server).refine(window)
+    # 8 frames 0.5 s apart from t = 10 s: frame 2 is at 11.0 s, frame 5 at 12.5 s
+    assert bounds == Bounds(11.0, 12.5, True, "VLM: start frame 2, end frame 5")
+
+    (request,) = server.requests
+    assert request["path"] == "/v1/chat/completions"
+    assert request["headers"]["Authorization"] == "Bearer sk-test"
+    body = request["body"]
+    assert body["model"] == "tiny-vlm" and body["temperature"] == 0.0
+    (message,) = body["messages"]
+    assert message["role"] == "user"
+    text, *images = message["content"]
+    assert text["type"] == "text"
+    for phrase in ("8 frames", "0.5 s apart", "numbered 0 to 7", '"C picks up the cup from the table"', '"cup"',
+                   "start frame: i, end frame: j", "invalid"):
+        assert phrase in text["text"]
+    assert len(images) == 8 and all(part["type"] == "image_url" for part in images)
+    picks = sample_times(window.timestamps, 8, 0.5)
+    assert picks.tolist() == [0, 10, 20, 30, 40, 50, 60, 70]
+    for index, part in enumerate(images):
+        url = part["image_url"]["url"]
+        assert url.startswith("data:image/jpeg;base64,")
+        decoded = cv2.imdecode(np.frombuffer(base64.b64decode(url.split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
+        assert decoded.shape == (48, 64, 3)
+        # the index label sits in the top-left corner (white text on a black box); the rest is the frame itself
+        corner = decoded[:22, :14].astype(int)
+        assert corner.min() < 40 and corner.max() > 200
+        original = cv2.cvtColor(window.frames[picks[index]], cv2.COLOR_RGB2BGR).astype(int)
+        assert np.abs(decoded[30:, 30:] - original[30:, 30:]).mean() < 12
+
+
+def test_openai_invalid_answer_rejects_the_candidate(server, monkeypatch):
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    server.answers.append("Invalid.")
+    bounds = _openai(server).refine(_window())
+    assert not bounds.valid and bounds.detail == "VLM: Invalid."
+    assert "Authorization" not in server.requests[0]["headers"]
+
+
+def test_openai_garbage_answers_are_clear_errors(server):
+    server.answers += ["The person is holding something.", "start frame: 6, end frame: 9",
+                       "start frame: 5, end frame: 2"]
+    backend = _openai(server)
+    with pytest.raises(VLMResponseError, match=r"clip c1: VLM answer 'The person is holding something\.' is neither"):
+        backend.refine(_window())
+    with pytest.raises(VLMResponseError, match=r"needs 0 <= start < end <= 7"):
+        backend.refine(_window())
+    with pytest.raises(VLMResponseError, match=r"needs 0 <= start < end <= 7"):
+        backend.refine(_window())
+
+
+def test_openai_retries_server_errors_and_reports_a_broken_endpoint(server):
+    server.answers += [503, "start frame: 0, end frame: 7"]
+    assert _openai(server, retries=1).refine(_window()) == Bounds(10.0, 13.5, True, "VLM: start frame 0, end frame 7")
+    server.answers += [500, 500]
+    with pytest.raises(EndpointError, match="failed after 2 attempts: HTTP 500"):
+        _openai(server, retries=1).refine(_window())
+    server.answers.append(b"<html>not json</html>")
+    with pytest.raises(EndpointError, match="not a chat-completions response"):
+        _openai(server, retries=0).refine(_window())
+
+
+def test_openai_short_window_spreads_the_frames_evenly():
+    times = 5.0 + np.arange(40) / FPS  # 1.95 s: 8 frames 0.5 s apart do not fit
+    picks = sample_times(times, 8, 0.5)
+    assert picks[0] == 0 and picks[-1] == 39 and np.all(np.diff(picks) > 0)
+
+
+def test_openai_configuration_errors(monkeypatch):
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    with pytest.raises(BackendError, match="needs openai.base_url"):
+        build_action(ExtractConfig(action="openai"))
+    monkeypatch.setenv("OPENAI_BASE_URL", "http://127.0.0.1:9/v1")
+    with pytest.raises(BackendError, match="needs openai.model"):
+        build_action(ExtractConfig(action="openai"))
+    with pytest.raises(BackendError, match="unknown action backend 'gpt'"):
+        build_action(ExtractConfig(action="gpt"))
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("start frame: 1, end frame: 3", (1, 3)), ("Start Frame: 0, End Frame: 7.", (0, 7)),
+    ("start frame:2,end frame:4", (2, 4)), ("Answer: start frame 3 and end frame 6", (3, 6)),
+    ("invalid", None), ("INVALID", None)])
+def test_parse_answer_variants(text, expected):
+    assert parse_answer(text, 8) == expected
+
+
+# ------------------------------------------------------------------------------------------------ narration
+
+
+def _moving_patch_video(num_frames=80, size=(72, 96), active=(30, 50), camera_px=(0.5, 0.25), object_px=(2.0, 1.0)):
+    """A textured background panning steadily (the camera) and a textured patch that moves on its own only during
+    steps [active[0], active[1])."""
+    rng = np.random.default_rng(0)
+    background = (smooth_texture(rng, 256) * 255).astype(np.uint8)
+    patch = (smooth_texture(rng, 64)[:16, :16] * 255).astype(np.uint8)
+    height, width = size
+    frames, masks = [], []
+    offset = np.zeros(2)
+    for t in range(num_frames):
+        if t > 0 and active[0] <= t - 1 < active[1]:
+            offset += object_px
+        cam = np.asarray(camera_px) * t
+        x0, y0 = int(round(20 + cam[0])), int(round(20 + cam[1]))
+        frame = background[y0:y0 + height, x0:x0 + width].copy()
+        # the patch is static in the world (it pans with the background) except for its own motion
+        px, py = int(round(60 - cam[0] + offset[0])), int(round(28 - cam[1] + offset[1]))
+        frame[py:py + 16, px:px + 16] = patch
+        mask = np.zeros(size, bool)
+        mask[py:py + 16, px:px + 16] = True
+        frames.append(frame)
+        masks.append(mask)
+    return np.stack(frames), np.stack(masks)
+
+
+def test_narration_trims_the_window_to_the_object_motion():
+    frames, masks = _moving_patch_video()
+    times = 10.0 + np.arange(len(frames)) / FPS
+    window = ActionWindow("c1", "C picks up the cup", "cup", frames, times)
+    backend = build_action(ExtractConfig())
+    assert backend.name == "narration"
+    # motion between frames 30 and 50 (11.5 s .. 12.5 s), padded by 0.25 s; the camera's pan is discounted
+    for evidence in (None, masks[0], masks):
+        bounds = backend.refine(dataclasses.replace(window, mask=evidence))
+        assert bounds.valid
+        assert bounds.t_start == pytest.approx(11.25, abs=0.15) and bounds.t_end == pytest.approx(12.75, abs=0.15)
+
+
+def test_narration_keeps_segments_and_still_windows():
+    frames, _ = _moving_patch_video(object_px=(0.0, 0.0))
+    times = 10.0 + np.arange(len(frames)) / FPS
+    backend = build_action(ExtractConfig())
+    still = backend.refine(ActionWindow("c1", "C holds the cup", "cup", frames, times))
+    assert (still.t_start, still.t_end) == (10.0, times[-1]) and "window kept" in still.detail
+    segment = backend.refine(ActionWindow("c1", "C moves the cup", "cup", frames, times, from_segment=True))
+    assert (segment.t_start, segment.t_end, segment.detail) == (10.0, times[-1], "dataset segment")
+
+
+def test_trim_to_motion_with_given_flow_magnitude_and_minimum_duration():
+    times = np.arange(41) / FPS
+    energy = np.zeros(40)
+    energy[10:20] = 4.0
+    params = NarrationBoundsParams(padding_s=0.0)
+    t_start, t_end, _ = trim_to_motion(times, motion_energy(None, flow_magnitude=energy), params)
+    assert (t_start, t_end) == pytest.approx((9 / FPS, 21 / FPS))  # the 3-step smoothing widens by one step
+    spike = np.zeros(40)
+    spike[30] = 9.0
+    t_start, t_end, _ = trim_to_motion(times, spike, params)
+    assert t_end - t_start == pytest.approx(0.5) and t_start <= 30 / FPS and t_end >= 31 / FPS
+    magnitude = np.zeros((40, 8, 8))
+    magnitude[10:20, 2:4, 2:4] = 5.0
+    mask = np.zeros((8, 8), bool)
+    mask[2:4, 2:4] = True
+    assert motion_energy(None, mask, magnitude)[10:20] == pytest.approx(5.0)
+
+
+def test_trim_clip_slices_everything_alike():
+    clip = make_clip(num_frames=6, size=(30, 40), seed=1).clip
+    part = trim_clip(clip, Bounds(float(clip.timestamps[1]), float(clip.timestamps[3])))
+    assert part.num_frames == 3 and np.array_equal(part.frames, clip.frames[1:4])
+    assert np.array_equal(part.timestamps, clip.timestamps[1:4])
+    assert part.depth.shape[0] == 3 and np.array_equal(part.masks, clip.masks[1:4])
+    assert part.intrinsics == clip.intrinsics and part.clip_id == clip.clip_id
+    with pytest.raises(ExtractionError, match="holds 1 frame"):
+        trim_clip(clip, Bounds(float(clip.timestamps[2]), float(clip.timestamps[2])))

@@ -1,0 +1,38 @@
+"""Extraction configuration from plain data (flow parameters, JSON files), the learned backends' sections included."""
+import json
+
+import pytest
+
+from tasks.extract import ExtractConfig
+from tasks.extract.backends import FACTORIES
+from tasks.extract.config_io import config_dict, extract_config
+from tasks.extract.errors import BackendError
+
+
+def test_every_backend_of_the_design_is_registered():
+    assert set(FACTORIES["segmenter"]) == {"oracle", "motion", "grounded-sam"}
+    assert set(FACTORIES["tracker"]) == {"klt", "cotracker"}
+    assert set(FACTORIES["depth"]) == {"sensor", "depth-anything"}
+    from tasks.extract.action import ACTION_FACTORIES
+
+    assert set(ACTION_FACTORIES) == {"narration", "openai"}
+
+
+def test_nested_sections_become_their_dataclasses_and_round_trip_through_json():
+    config = extract_config({
+        "segmenter": "grounded-sam", "tracker": "cotracker", "action": "openai",
+        "grounded_sam": {"detector_weights": "/models/gdino", "sam_weights": "/models/sam"},
+        "cotracker": {"weights": "/models/cotracker.pt2", "input_size": [384, 512]},
+        "openai": {"base_url": "http://127.0.0.1:8000/v1", "model": "qwen2.5-vl"}})
+    assert config.grounded_sam.sam_weights == "/models/sam" and config.grounded_sam.box_threshold == 0.3
+    assert config.cotracker.input_size == (384, 512) and config.openai.model == "qwen2.5-vl"
+    assert extract_config(json.loads(json.dumps(config_dict(config)))) == config
+    assert extract_config(json.loads(json.dumps(config_dict(ExtractConfig())))) == ExtractConfig()
+    assert config.fingerprint() != ExtractConfig().fingerprint()
+
+
+def test_unknown_settings_are_named():
+    with pytest.raises(BackendError, match=r"grounded_sam: unknown setting\(s\) weights"):
+        extract_config({"grounded_sam": {"weights": "/x"}})
+    with pytest.raises(BackendError, match=r"unknown setting\(s\) tracker_name"):
+        extract_config({"tracker_name": "klt"})
