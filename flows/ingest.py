@@ -10,12 +10,14 @@ from prefect.runtime import flow_run
 from egolake.lake import Lake
 from flows import steps
 from tasks.curate.episodes import CurationParams
-from tasks.extract.backends import ExtractConfig
+from tasks.extract.config_io import extract_config
 from tasks.ingest.extract import IngestConfig
 
 
 def ingest_config(target_fps: float, extract: dict | None) -> IngestConfig:
-    return IngestConfig(extract=ExtractConfig(**(extract or {})), target_fps=target_fps)
+    """`extract` holds ExtractConfig fields by name; camera motion defaults to 'auto' (the dataset's poses where
+    it ships them)."""
+    return IngestConfig(extract=extract_config({"camera_motion": "auto", **(extract or {})}), target_fps=target_fps)
 
 
 @flow(name="ingest")

@@ -48,6 +48,7 @@ CLIPS = pa.schema(
         field("width", i32),
         field("height", i32),
         field("intrinsics", INTRINSICS),
+        field("bounds", string),  # where t_start/t_end come from: 'segment' (dataset) | 'window' | 'refined'
         field("shard", i32, False),
     ]
 )

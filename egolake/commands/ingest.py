@@ -13,10 +13,15 @@ def _add_extraction_options(p) -> None:
     p.add_argument("--runner", default="threads:2",
                    help="task runner: threads:N, processes:N, dask[:N], dask://HOST:PORT, ray (default %(default)s)")
     p.add_argument("--fps", type=float, default=15.0, help="trajectory sampling rate (default %(default)s)")
-    p.add_argument("--segmenter", default="oracle", help="oracle | motion | grounded-sam")
-    p.add_argument("--depth", default="sensor", help="sensor | depth-anything")
-    p.add_argument("--tracker", default="klt", help="klt | cotracker")
-    p.add_argument("--camera-motion", default="colored-icp", help="colored-icp | slam")
+    p.add_argument("--extract-config", metavar="FILE",
+                   help="JSON or YAML mapping of extraction settings, nested sections included (weights paths, "
+                        "endpoints: docs/backends.md); the flags below override it")
+    p.add_argument("--segmenter", help="oracle (default) | motion | grounded-sam")
+    p.add_argument("--depth", help="sensor (default) | depth-anything")
+    p.add_argument("--tracker", help="klt (default) | cotracker")
+    p.add_argument("--camera-motion",
+                   help="auto (default: slam where the dataset ships camera poses, else colored-icp) | colored-icp | slam")
+    p.add_argument("--action", help="stage-1 temporal bounds: narration (default) | openai")
     p.add_argument("--bgts", type=float, default=CurationParams.delta_bgts, help="curation: drop when BGTS > this")
     p.add_argument("--td", type=float, default=CurationParams.delta_td, help="curation: drop when travel distance > this (m)")
 
@@ -69,8 +74,23 @@ def _sources(values: list[str]) -> dict[str, str]:
 
 
 def _extract_options(args) -> dict:
-    return {"segmenter": args.segmenter, "depth": args.depth, "tracker": args.tracker,
-            "camera_motion": args.camera_motion}
+    import yaml
+
+    from egolake.errors import EgolakeError
+
+    options = {}
+    if args.extract_config:
+        try:
+            with open(args.extract_config) as fh:
+                options = yaml.safe_load(fh) or {}  # YAML is a superset of JSON
+        except (OSError, yaml.YAMLError) as exc:
+            raise EgolakeError(f"--extract-config {args.extract_config}: {exc}") from exc
+        if not isinstance(options, dict):
+            raise EgolakeError(f"--extract-config {args.extract_config}: expected a mapping of settings")
+    for name in ("segmenter", "depth", "tracker", "camera_motion", "action"):
+        if getattr(args, name) is not None:
+            options[name] = getattr(args, name)
+    return options
 
 
 def _run_flow(flow, runner: str, **params) -> int:

@@ -85,7 +85,8 @@ class Candidates:
                                    message, video_id, annotation_uid))
 
     def add_clip(self, video: VideoSource, annotation_uid: str, narration: str, verb: str, obj: str,
-                 instruction: str, t_narration: float | None, t_start: float, t_end: float) -> None:
+                 instruction: str, t_narration: float | None, t_start: float, t_end: float,
+                 from_segment: bool) -> None:
         self.clips.append({
             "clip_id": clip_id(self.dataset, video.video_id, annotation_uid),
             "dataset": self.dataset,
@@ -99,6 +100,7 @@ class Candidates:
             "t_narration": t_narration,
             "t_start": max(0.0, t_start),
             "t_end": t_end,
+            "bounds": "segment" if from_segment else "window",
             "fps": video.fps,
             "width": video.width,
             "height": video.height,

@@ -87,5 +87,5 @@ def list_candidates(root: Path) -> Candidates:
                 result.reject(reason, path, record, "narration_text", text, video_uid, uid)
                 continue
             t0, t1 = window(t)
-            result.add_clip(source, uid, text, parsed.verb, parsed.object, parsed.instruction, t, t0, t1)
+            result.add_clip(source, uid, text, parsed.verb, parsed.object, parsed.instruction, t, t0, t1, from_segment=False)
     return result

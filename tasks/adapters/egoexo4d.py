@@ -119,4 +119,4 @@ def _add_description(result: Candidates, path: Path, video: VideoSource, annotat
         result.reject(reason, path, record, "text", text, video.video_id, uid)
         return
     t0, t1 = window(t)
-    result.add_clip(video, uid, text, parsed.verb, parsed.object, parsed.instruction, t, t0, t1)
+    result.add_clip(video, uid, text, parsed.verb, parsed.object, parsed.instruction, t, t0, t1, from_segment=False)

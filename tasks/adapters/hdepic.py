@@ -106,4 +106,4 @@ def _add_row(result: Candidates, path: Path, video: VideoSource, row: dict) -> N
     if reason:
         result.reject(reason, path, uid, "main_actions", text, video.video_id, uid)
         return
-    result.add_clip(video, uid, text, verb, obj, parsed.instruction, t_narr, t0, t1)
+    result.add_clip(video, uid, text, verb, obj, parsed.instruction, t_narr, t0, t1, from_segment=True)

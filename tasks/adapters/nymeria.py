@@ -76,5 +76,5 @@ def list_candidates(root: Path) -> Candidates:
             if reason:
                 result.reject(reason, path, record, TEXT_COLUMN, text, seq.name, uid)
                 continue
-            result.add_clip(video, uid, text, parsed.verb, parsed.object, parsed.instruction, None, t0, t1)
+            result.add_clip(video, uid, text, parsed.verb, parsed.object, parsed.instruction, None, t0, t1, from_segment=True)
     return result

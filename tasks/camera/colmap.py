@@ -51,6 +51,7 @@ def sample_frames(path: Path, count: int = SAMPLED_FRAMES) -> list[np.ndarray]:
 def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intrinsics, dict]:
     import pycolmap
 
+    pycolmap.logging.minloglevel = 2  # COLMAP logs every registration step at INFO: errors only
     with tempfile.TemporaryDirectory(prefix="egolake-colmap-") as tmp:
         tmp = Path(tmp)
         images = tmp / "images"

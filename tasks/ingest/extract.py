@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 from types import SimpleNamespace
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -23,20 +23,28 @@ from tasks.adapters.base import VideoSource
 from tasks.camera.undistort import Undistorter
 from tasks.extract.backends import Backends, ExtractConfig, build_backends
 from tasks.extract.clip import ClipInput, Intrinsics
+from tasks.extract.action import ActionWindow, build_action, trim_clip
 from tasks.extract.errors import ExtractionError
 from tasks.extract.pipeline import extract, failed_row
 from tasks.ingest.decode import VideoWindows
 from tasks.ingest.plan import STAGE, Unit
 
 
+class InvalidActionError(ExtractionError):
+    """Stage 1 judged the candidate not an object interaction (the original's `invalid` answer)."""
+
+
 @dataclass(frozen=True)
 class IngestConfig:
-    extract: ExtractConfig = field(default_factory=ExtractConfig)
+    extract: ExtractConfig = field(default_factory=lambda: ExtractConfig(camera_motion="auto"))
     target_fps: float = 15.0  # trajectories are sampled at about this rate (the original used 20 fps)
 
     @property
     def version(self) -> str:
         return f"{self.extract.fingerprint()}-fps{self.target_fps:g}"
+
+
+HAND_ID = 255  # the synthetic corpus's instance id of the hand (docs/synthetic-corpus.md)
 
 
 def _read_stack(directory: Path, indices: np.ndarray, flags: int, record: str) -> np.ndarray:
@@ -84,19 +92,20 @@ class VideoClips:
     def clip_input(self, windows: VideoWindows, clip: dict, camera_poses) -> ClipInput:
         record = f"clip {clip['annotation_uid']}"
         frames, indices, times = windows.window(clip["t_start"], clip["t_end"], self.stride, record)
-        depth = masks = None
+        depth = masks = hands = None
         if self.video.depth_dir is not None:
             depth_mm = _read_stack(self.video.depth_dir, indices, cv2.IMREAD_UNCHANGED, record)
             depth = self._pinhole(depth_mm, nearest=True).astype(np.float32) / 1000.0
         if self.video.mask_dir is not None:
             ids = _instance_ids(self.video.mask_dir, clip["object"])
+            labels = self._pinhole(_read_stack(self.video.mask_dir, indices, cv2.IMREAD_UNCHANGED, record), True)
+            hands = labels == HAND_ID
             if ids:
-                labels = self._pinhole(_read_stack(self.video.mask_dir, indices, cv2.IMREAD_UNCHANGED, record), True)
                 masks = np.isin(labels, ids)
         poses = camera_poses(self.video, indices) if camera_poses else None
         return ClipInput(clip_id=clip["clip_id"], object_name=clip["object"] or "", frames=self._pinhole(frames, False),
                          timestamps=times, intrinsics=self.intrinsics, depth=depth, masks=masks,
-                         world_from_camera=poses, dataset=clip["dataset"])
+                         world_from_camera=poses, dataset=clip["dataset"], hand_masks=hands)
 
 
 def _with_intrinsics(clip: dict, k: Intrinsics | None) -> dict:
@@ -106,7 +115,7 @@ def _with_intrinsics(clip: dict, k: Intrinsics | None) -> dict:
     return {**clip, "intrinsics": {**base, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}}
 
 
-def extract_video(video: VideoSource, clips: list[dict], backends: Backends, config: IngestConfig,
+def extract_video(video: VideoSource, clips: list[dict], backends: Backends, action, config: IngestConfig,
                   estimate_intrinsics, camera_poses) -> tuple[list[dict], list[dict]]:
     """(clips rows with the intrinsics used, trajectories rows) for the clips of one video."""
     if video.unreadable:
@@ -119,15 +128,42 @@ def extract_video(video: VideoSource, clips: list[dict], backends: Backends, con
             return clips, [failed_row(SimpleNamespace(clip_id=c["clip_id"], dataset=c["dataset"]), exc, backends)
                            for c in clips]
     shared = VideoClips(video, config.target_fps, intrinsics)
-    traj_rows = []
+    traj_rows, clip_rows = [], []
     with VideoWindows(video.path, video.fps) as windows:
         for clip in sorted(clips, key=lambda c: c["t_start"]):
             clip_in = shared.clip_input(windows, clip, camera_poses)
             try:
+                clip_in, clip = _refine_bounds(action, clip_in, clip)
                 traj_rows.append(extract(clip_in, backends).row())
             except ExtractionError as exc:
                 traj_rows.append(failed_row(clip_in, exc, backends))
-    return [_with_intrinsics(c, shared.intrinsics) for c in clips], traj_rows
+            clip_rows.append(_with_intrinsics(clip, shared.intrinsics))
+    return clip_rows, traj_rows
+
+
+def _refine_bounds(action, clip_in: ClipInput, clip: dict) -> tuple[ClipInput, dict]:
+    """Stage 1's temporal half: dataset segments stay as they are; windows around a narration time are refined
+    from the video (or by a VLM) and the clip row records the refined bounds."""
+    bounds = action.refine(ActionWindow.from_clip(clip_in, clip["narration"] or "", clip["bounds"] == "segment"))
+    if not bounds.valid:
+        raise InvalidActionError(f"clip {clip['clip_id']}: {action.name} judged it no object interaction: "
+                                 f"{bounds.detail}")
+    if clip["bounds"] == "segment":
+        return clip_in, clip
+    return trim_clip(clip_in, bounds), {**clip, "t_start": bounds.t_start, "t_end": bounds.t_end, "bounds": "refined"}
+
+
+def _backend_chooser(extract_config: ExtractConfig):
+    """Backends per video. camera_motion 'auto' uses the dataset's own camera poses (`slam`) where it ships them
+    (Aria MPS trajectories, Ego-Exo4D camera poses) and registers point clouds (`colored-icp`) elsewhere."""
+    from tasks.ingest.poses import has_camera_poses
+
+    if extract_config.camera_motion != "auto":
+        fixed = build_backends(extract_config)
+        return lambda video: fixed
+    slam = build_backends(replace(extract_config, camera_motion="slam"))
+    icp = build_backends(replace(extract_config, camera_motion="colored-icp"))
+    return lambda video: slam if has_camera_poses(video) else icp
 
 
 def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, VideoSource], config: IngestConfig,
@@ -137,9 +173,8 @@ def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, Vi
     from tasks.ingest.poses import camera_poses as dataset_camera_poses
 
     estimate_intrinsics = estimate_intrinsics or estimate_video_intrinsics
-    if camera_poses is None and config.extract.camera_motion == "slam":
-        camera_poses = dataset_camera_poses
-    backends = build_backends(config.extract)
+    backends_for = _backend_chooser(config.extract)
+    action = build_action(config.extract)
     unit_clips = [c for c in clips if c["video_id"] in unit.videos]
     with lake.attempt(stage=STAGE, dataset=unit.dataset, shard=unit.shard, part=unit.part, run_id=run_id,
                       flow_run_id=flow_run_id, rows_in=len(unit_clips), input_fingerprint=unit.fingerprint,
@@ -150,8 +185,11 @@ def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, Vi
                 mine = [c for c in unit_clips if c["video_id"] == video_id]
                 if not mine:
                     continue
-                done_clips, done_traj = extract_video(videos[video_id], mine, backends, config,
-                                                      estimate_intrinsics, camera_poses)
+                video = videos[video_id]
+                backends = backends_for(video)
+                poses = camera_poses or (dataset_camera_poses if backends.config.camera_motion == "slam" else None)
+                done_clips, done_traj = extract_video(video, mine, backends, action, config, estimate_intrinsics,
+                                                      poses)
                 clip_rows += [{**c, "shard": unit.shard} for c in done_clips]
                 traj_rows += done_traj
         att.write("clips", from_rows("clips", clip_rows))

@@ -25,6 +25,10 @@ def _egoexo_poses(path: Path, camera: str, indices: np.ndarray) -> np.ndarray:
     return np.stack(out)
 
 
+def has_camera_poses(video: VideoSource) -> bool:
+    return bool(video.extras.get("camera_pose_file")) or video.slam_trajectory is not None
+
+
 def camera_poses(video: VideoSource, indices: np.ndarray) -> np.ndarray | None:
     """(T, 4, 4) world_from_camera of the (upright, undistorted) frames with the given indices, or None."""
     if video.extras.get("camera_pose_file"):
