@@ -44,5 +44,8 @@ def test_sigkill_mid_shard_leaves_nothing_visible_and_rerun_commits_once(tmp_pat
     with catalog.connect(lake) as con:
         assert con.execute("SELECT count(*), count(DISTINCT episode_id) FROM episodes").fetchone() == (50, 50)
         assert con.execute("SELECT count(*) FROM shards WHERE status = 'succeeded'").fetchone()[0] == 1
-    assert lake.gc(orphan_grace_s=0) == {"superseded": 0, "orphaned": 2}
+    from egolake.cli import main
+
+    assert main(["gc", "--lake", str(root), "--grace-hours", "0"]) == 0
+    assert len([p for p in lake.fs.find(str(root)) if p.endswith(".parquet") and "/gold/" in p]) == 1
     assert lake.read_table("episodes").num_rows == 50

@@ -116,8 +116,9 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
     """(T-1,) motion per step. With `flow_magnitude` given it is used directly (averaged over the mask when there is
     one). Otherwise dense flow between consecutive (downscaled) frames minus the affine flow field that explains most
     of it (`camera_flow`, a cheap stand-in for the camera's own motion), summarised by its 90th percentile inside
-    the dilated object mask (the object moves off its start mask, and the dilation takes in background), or without
-    a mask by its 95th percentile over the image (the manipulated object covers a small part of it)."""
+    the object's per-frame mask, or inside the dilated start-frame mask when only that is known (the object moves
+    off it, and the dilation takes in background), or without a mask by its 95th percentile over the image (the
+    manipulated object covers a small part of it)."""
     if flow_magnitude is not None:
         flow_magnitude = np.asarray(flow_magnitude, dtype=np.float64)
         if flow_magnitude.ndim == 1:
@@ -130,12 +131,14 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
     gray, scale = _gray_small(frames, params.analysis_max_side)
     regions = None
     if mask is not None:
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * params.mask_dilation_px + 1,) * 2)
         size = gray[0].shape[::-1]
         stack = np.asarray(mask, bool)
-        stack = stack if stack.ndim == 3 else np.broadcast_to(stack, (len(frames), *stack.shape))
-        regions = [cv2.dilate(cv2.resize(m.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST), kernel) > 0
-                   for m in stack]
+        if stack.ndim == 3:  # per-frame masks follow the object: no dilation, which would take in the hand
+            regions = [cv2.resize(m.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0 for m in stack]
+        else:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * params.mask_dilation_px + 1,) * 2)
+            start = cv2.dilate(cv2.resize(stack.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST), kernel) > 0
+            regions = [start] * len(frames)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     height, width = gray[0].shape
     v, u = np.mgrid[0:height, 0:width]
