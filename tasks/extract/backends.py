@@ -62,7 +62,7 @@ class PipelineParams:
     min_kept_fraction: float = 0.5  # the original drops a clip when a frame keeps under half the start points
     min_background_points: int = 10
     rotation_inlier_m: float = 0.01  # RANSAC inlier distance of the rigid object fit
-    min_inlier_fraction: float = 0.5
+    min_inlier_fraction: float = 0.3  # of the points still used; RANSAC consensus of 30% within 1 cm is rigid
 
 
 @dataclass(frozen=True)

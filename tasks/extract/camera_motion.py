@@ -11,7 +11,7 @@ import open3d as o3d
 
 from tasks.extract.clip import ClipInput, Intrinsics
 from tasks.extract.errors import MissingInputError, RegistrationError
-from tasks.extract.geometry import backproject, sample_depth
+from tasks.extract.geometry import backproject, sample_depth, transform_points
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.track import Tracks
 
@@ -39,17 +39,25 @@ class SlamCameraMotion:
 
 @dataclass(frozen=True)
 class ColoredICPParams:
-    voxel_m: float = 0.01  # the original's 0.1 m suits rooms; tabletop manipulation at < 1 m needs finer
-    # Coarse to fine: the original's 4 cm (30 iterations) captures the motion, then tighter radii refine it, since
-    # at a converged pose the loose radius keeps pairing points across texture and edges and biases the fit.
+    # The original's 0.1 m suits rooms; tabletop manipulation at < 1 m needs finer. 2 cm: ICP only refines the
+    # tracked-point fit here, and 1 cm costs 3x the time for no measured gain (bench/extract_accuracy.py).
+    voxel_m: float = 0.02
+    # Coarse to fine: 4 cm captures a motion from rest, then 2 cm refines it, since at a converged pose the loose
+    # radius keeps pairing points across texture and edges and biases the fit.
     max_correspondence_m: tuple[float, ...] = (0.04, 0.02)
-    iterations: int = 30  # per radius, as the original
-    reference: str = "previous"  # register frame t to t-1 and chain (the paper), or "start" to frame 0 directly
+    iterations: int = 15  # per radius (the original: 30 at one radius); starting from the tracked fit it converges
+    # "start": register frame t to the start frame directly (no drift accumulates over the window); "previous":
+    # register to t-1 and chain (the paper). Head motion within an action window keeps most of the start view.
+    reference: str = "start"
     min_fitness: float = 0.3  # the original has no floor; below this the pair shares too little to trust
     min_points: int = 200
-    pixel_stride: int = 1  # lift every n-th pixel: 2 is 3x faster at 320x240 and ~1-2 mm less accurate
+    pixel_stride: int = 2  # lift every n-th pixel: the voxel grid thins them anyway, and it is ~3x faster
     max_depth_m: float = 5.0  # original
-    init_inlier_m: float = 0.02  # RANSAC inlier distance of the initial guess from tracked background points
+    init_inlier_m: float = 0.01  # RANSAC inlier distance of the initial guess from tracked background points
+    # ICP is kept only when it does not worsen the median 3D residual of the tracked background points by more
+    # than this (m) over the tracked-point fit it started from: colored ICP on thin, repetitive or
+    # textureless backgrounds can slide, while hundreds of tracked points with depth pin the motion down.
+    accept_slack_m: float = 0.0
 
 
 def point_cloud(rgb: np.ndarray, depth: np.ndarray, region: np.ndarray, intrinsics: Intrinsics,
@@ -89,29 +97,46 @@ def colored_icp(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud
     return transformation, float(result.fitness), float(result.inlier_rmse)
 
 
-def initial_guess(tracks: Tracks, depth: np.ndarray, intrinsics: Intrinsics, target: int, source: int,
-                  inlier_m: float) -> np.ndarray | None:
-    """target_from_source from the tracked background points seen in both frames: lift each to 3D with its frame's
-    depth and fit a rigid motion robustly. It stands in for the original's FPFH + RANSAC global registration, at a
-    fraction of the cost, since the tracker already provides the correspondences."""
+def _background_pairs(tracks: Tracks, depth: np.ndarray, intrinsics: Intrinsics, target: int, source: int):
+    """3D positions (source, target) of the tracked background points seen, with depth, in both frames."""
     both = tracks.visible[target] & tracks.visible[source]
     z_target = sample_depth(depth[target], tracks.uv[target, both])
     z_source = sample_depth(depth[source], tracks.uv[source, both])
     known = np.isfinite(z_target) & np.isfinite(z_source)
-    if known.sum() < 6:
+    return (backproject(tracks.uv[source, both][known], z_source[known], intrinsics),
+            backproject(tracks.uv[target, both][known], z_target[known], intrinsics))
+
+
+def initial_guess(tracks: Tracks, depth: np.ndarray, intrinsics: Intrinsics, target: int, source: int,
+                  inlier_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """target_from_source from the tracked background points seen in both frames: lift each to 3D with its frame's
+    depth and fit a rigid motion robustly. It stands in for the original's FPFH + RANSAC global registration, at a
+    fraction of the cost, since the tracker already provides the correspondences. Returns the transform and the
+    inlier correspondences (source, target) that score a refinement."""
+    source_points, target_points = _background_pairs(tracks, depth, intrinsics, target, source)
+    if len(source_points) < 6:
         return None
-    fit = robust_kabsch(backproject(tracks.uv[source, both][known], z_source[known], intrinsics),
-                        backproject(tracks.uv[target, both][known], z_target[known], intrinsics), inlier_m)
+    fit = robust_kabsch(source_points, target_points, inlier_m)
     if fit.inliers.sum() < 6:
         return None
     out = np.eye(4)
     out[:3, :3], out[:3, 3] = fit.rotation, fit.translation
-    return out
+    return out, source_points[fit.inliers], target_points[fit.inliers]
+
+
+def _residual(target_from_source: np.ndarray, source_points: np.ndarray, target_points: np.ndarray) -> float:
+    return float(np.median(np.linalg.norm(transform_points(target_from_source, source_points) - target_points,
+                                          axis=1)))
 
 
 class ColoredICPCameraMotion:
-    """Colored ICP of each frame's background cloud to the previous frame's (or the start frame's), chained to the
-    start frame: start_from_camera[t] = start_from_camera[t-1] @ previous_from_current."""
+    """Colored ICP of each frame's background cloud to the start frame's (or the previous frame's, chained):
+    start_from_camera[t] = start_from_camera[reference] @ reference_from_camera.
+
+    The initial guess is the robust rigid fit of the tracked background points (3D by depth); the ICP result
+    replaces it only when it explains those tracked points about as well (`accept_slack_m`). The per-frame
+    fitness is the ICP's; the RMSE is that of the accepted transform on the tracked points when they decided,
+    else the ICP inlier RMSE."""
 
     name = "colored-icp"
 
@@ -136,12 +161,22 @@ class ColoredICPCameraMotion:
             reference = t - 1 if p.reference == "previous" else 0
             guess = initial_guess(tracks, depth, clip.intrinsics, reference, t, p.init_inlier_m)
             if guess is None:  # no usable tracks: start from the previous motion (frame 0) or from rest
-                guess = np.eye(4) if p.reference == "previous" else start_from_camera[t - 1]
+                init = np.eye(4) if p.reference == "previous" else start_from_camera[t - 1]
+            else:
+                init = guess[0]
             try:
-                reference_from_camera, fitness[t], rmse[t] = colored_icp(clouds[t], clouds[reference], guess, p)
+                reference_from_camera, fitness[t], rmse[t] = colored_icp(clouds[t], clouds[reference], init, p)
             except RegistrationError as exc:
-                raise RegistrationError(f"clip {clip.clip_id}: frame {t} to frame {reference}: {exc}") from exc
-            if fitness[t] < p.min_fitness:
+                if guess is None:
+                    raise RegistrationError(f"clip {clip.clip_id}: frame {t} to frame {reference}: {exc}") from exc
+                reference_from_camera, fitness[t] = init, np.nan
+            if guess is not None:
+                icp_residual = _residual(reference_from_camera, guess[1], guess[2])
+                guess_residual = _residual(init, guess[1], guess[2])
+                if icp_residual > guess_residual + p.accept_slack_m:
+                    reference_from_camera = init
+                rmse[t] = min(icp_residual, guess_residual + p.accept_slack_m)
+            elif fitness[t] < p.min_fitness:
                 raise RegistrationError(f"clip {clip.clip_id}: colored ICP of frame {t} to frame {reference} has "
                                         f"fitness {fitness[t]:.2f} < {p.min_fitness}")
             start_from_camera[t] = (start_from_camera[reference] @ reference_from_camera if p.reference == "previous"

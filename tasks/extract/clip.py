@@ -26,6 +26,8 @@ class ClipInput:
     frames: (T, H, W, 3) uint8 RGB. timestamps: (T,) seconds. depth: (T, H, W) float32 metres, 0 or non-finite where
     unknown (needed by the `sensor` depth backend). masks: (T, H, W) bool masks of the manipulated object (needed by
     the `oracle` segmenter). world_from_camera: (T, 4, 4) camera poses, OpenCV camera axes (needed by `slam`).
+    hand_masks: (T, H, W) bool pixels of the wearer's hands where the data marks them (the synthetic corpus, or a
+    hand segmenter); optional: they are kept out of the static background used for camera-motion removal.
     """
 
     clip_id: str
@@ -37,6 +39,7 @@ class ClipInput:
     masks: np.ndarray | None = None
     world_from_camera: np.ndarray | None = None
     dataset: str = ""
+    hand_masks: np.ndarray | None = None
 
     def __post_init__(self):
         frames = np.asarray(self.frames)
@@ -48,7 +51,8 @@ class ClipInput:
         self.frames = frames
         self.timestamps = np.asarray(self.timestamps, dtype=np.float64)
         expected = {"timestamps": (num_frames,), "depth": (num_frames, height, width),
-                    "masks": (num_frames, height, width), "world_from_camera": (num_frames, 4, 4)}
+                    "masks": (num_frames, height, width), "world_from_camera": (num_frames, 4, 4),
+                    "hand_masks": (num_frames, height, width)}
         for name, shape in expected.items():
             value = getattr(self, name)
             if value is not None and np.shape(value) != shape:

@@ -91,10 +91,11 @@ def mean_track(tracks: Tracks) -> np.ndarray:
 
 
 def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks: Tracks,
-                       margin_px: int) -> np.ndarray:
+                       margin_px: int, hand_masks: np.ndarray | None = None) -> np.ndarray:
     """(T, H, W) static-pixel masks for registration: everything with depth except the object, taken as the start
-    mask on frame 0 and the convex hull of the visible object tracks later, grown by `margin_px`. (The hand is not
-    excluded; colored ICP's correspondence radius and the fitness floor bound its effect.)"""
+    mask on frame 0 and the convex hull of the visible object tracks later, and except the hands where the clip
+    marks them, all grown by `margin_px`. (Without hand masks colored ICP's correspondence radius, the fitness
+    floor and the tracked-point check bound the hand's effect.)"""
     regions = np.isfinite(depth) & (depth > 0)
     kernel = _disk(margin_px)
     for t in range(len(depth)):
@@ -102,8 +103,42 @@ def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks:
         points = object_tracks.uv[t, object_tracks.visible[t]]
         if len(points) >= 3:
             cv2.fillConvexPoly(occupied, cv2.convexHull(points.round().astype(np.int32)), 1)
+        if hand_masks is not None:
+            occupied |= hand_masks[t].astype(np.uint8)
         regions[t] &= cv2.dilate(occupied, kernel) == 0
     return regions
+
+
+def surface_centroid(mask: np.ndarray, depth: np.ndarray, clip: ClipInput) -> np.ndarray | None:
+    """Centroid of the start mask's pixels lifted with their own depth: the material point the trajectory follows
+    (the visible surface's centroid; the tracked points, sampled on an eroded mask to keep off the silhouette,
+    would pull it towards the object's interior faces). Depths far from the mask's median (a pixel of the table
+    behind a mislabelled edge) are left out."""
+    v, u = np.nonzero(mask)
+    z = depth[v, u].astype(np.float64)
+    known = np.isfinite(z) & (z > 0)
+    if known.sum() < 3:
+        return None
+    v, u, z = v[known], u[known], z[known]
+    median = np.median(z)
+    spread = 1.4826 * np.median(np.abs(z - median))
+    near = np.abs(z - median) <= 3.0 * spread + 0.02
+    return backproject(np.stack([u[near], v[near]], axis=1).astype(np.float64), z[near], clip.intrinsics).mean(axis=0)
+
+
+def object_points(mask: np.ndarray, depth0: np.ndarray, p) -> np.ndarray:
+    """Start-frame object points to track, (N, 2): a grid on the mask eroded by `mask_erosion_px` (points keep off
+    the silhouette, where depth mixes object and table and KLT windows straddle the edge), eroding less on small
+    or hand-occluded masks until `min_sampled_points` with valid depth remain (else the most found)."""
+    best = np.zeros((0, 2))
+    for radius in range(p.mask_erosion_px, -1, -1):
+        region = cv2.erode(mask.astype(np.uint8), _disk(radius)) > 0 if radius else mask
+        uv = grid_points(region, p.max_object_points)
+        uv = uv[np.isfinite(sample_depth(depth0, uv))]
+        if len(uv) >= p.min_sampled_points:
+            return uv
+        best = uv if len(uv) > len(best) else best
+    return best
 
 
 def extract(clip: ClipInput, backends: Backends) -> Extraction:
@@ -120,10 +155,9 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
                                  f" pixels, fewer than {p.min_mask_pixels}")
 
     with _timed(timings, "track"):
-        object_region = cv2.erode(mask.astype(np.uint8), _disk(p.mask_erosion_px)) > 0
-        object_uv = grid_points(object_region, p.max_object_points)
-        object_uv = object_uv[np.isfinite(sample_depth(depth[0], object_uv))]
-        background_region = cv2.dilate(mask.astype(np.uint8), _disk(p.background_margin_px)) == 0
+        object_uv = object_points(mask, depth[0], p)
+        occupied = mask | (clip.hand_masks[0] if clip.hand_masks is not None else False)
+        background_region = cv2.dilate(occupied.astype(np.uint8), _disk(p.background_margin_px)) == 0
         background_uv = grid_points(background_region, p.max_background_points)
         background_uv = background_uv[np.isfinite(sample_depth(depth[0], background_uv))]
         if len(object_uv) < p.min_object_points:
@@ -150,16 +184,21 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
                                            f"background points, fewer than {p.min_background_points}")
 
     with _timed(timings, "register"):
-        static = background_regions(depth, mask, object_tracks, p.background_margin_px)
+        static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks)
         motion = backends.camera_motion.estimate(clip, depth, static, background_tracks)
 
     with _timed(timings, "rotate"):
         start_points = backproject(object_uv, object_z[0], clip.intrinsics)
-        start_centroid = start_points.mean(axis=0)
+        start_centroid = surface_centroid(mask, depth[0], clip)
+        if start_centroid is None:
+            start_centroid = start_points.mean(axis=0)
         positions = np.tile(start_centroid, (clip.num_frames, 1))
         rotations = np.tile(np.eye(3), (clip.num_frames, 1, 1))
+        drifted = np.zeros(len(object_uv), dtype=bool)
         for t in range(1, clip.num_frames):
-            used = usable[t]
+            # A point the rigid fit rejected once has slid off the object (onto the hand, across a textureless
+            # patch): it stays out of later fits, like a track KLT lost.
+            used = usable[t] & ~drifted
             current = transform_points(motion.start_from_camera[t],
                                        backproject(object_tracks.uv[t, used], object_z[t, used], clip.intrinsics))
             fit = robust_kabsch(start_points[used], current, p.rotation_inlier_m, seed=t)
@@ -167,9 +206,10 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
                 raise RotationFitError(f"clip {clip.clip_id}: frame {t}: rigid fit explains {int(fit.inliers.sum())}"
                                        f" of {int(used.sum())} object points within {p.rotation_inlier_m} m")
             rotations[t] = fit.rotation
-            # The start centroid moved by the fitted motion: the same material point in every frame, even when
-            # some points are lost or rejected (the centroid of the surviving points would wander across the
-            # object). With every point kept and inlier it equals the centroid of the mapped points.
+            drifted[np.nonzero(used)[0][~fit.inliers]] = True
+            # The start surface centroid moved by the fitted motion: the same material point in every frame, even
+            # when some points are lost or rejected (the centroid of the surviving points would wander across the
+            # object).
             positions[t] = fit.apply(start_centroid[None])[0]
 
     return Extraction(
