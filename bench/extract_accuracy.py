@@ -1,0 +1,251 @@
+"""Extraction accuracy through the real ingest path, against the synthetic corpus's ground truth.
+
+For each configuration: adapters (list_candidates) -> plan_units -> extract_unit into a temporary lake; then the
+lake's trajectories are joined to GT `actions` on clip_id, and the GT is re-expressed in the camera of the
+trajectory's own start frame at its own timestamps (tasks/synth/truth.py, DESIGN.md "Synthetic corpus").
+
+Figures per dataset and overall, on clean actions (GT `failures` empty) of the chosen videos:
+- success: share of clean clips with status 'ok';
+- position error (median / p90 over all frames after the start frame of the successful clean clips) against the
+  material point and against the object origin; rotation error (geodesic, degrees);
+- camera-motion removal error (start_from_camera vs GT camera poses; translation mm, rotation deg), recorded from
+  the same run by wrapping the ingest stage's `extract` (the trajectories table does not carry the poses);
+- Ego4D: COLMAP focal length error (clips.intrinsics fx vs GT videos.fx) per video.
+
+    MUJOCO_GL=egl .venv/bin/python bench/extract_accuracy.py --corpus /tmp/corpus512 --videos 3
+    MUJOCO_GL=egl .venv/bin/python bench/extract_accuracy.py --clips 6 --fisheye-size 512   # generates one
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from egolake.lake import Lake  # noqa: E402
+from tasks.adapters import list_candidates  # noqa: E402
+from tasks.extract.backends import ExtractConfig  # noqa: E402
+from tasks.ingest import extract as ingest_extract  # noqa: E402
+from tasks.ingest.extract import IngestConfig, extract_unit  # noqa: E402
+from tasks.ingest.plan import plan_units  # noqa: E402
+from tasks.synth.truth import VideoTruth, camera_errors, trajectory_errors  # noqa: E402
+
+DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
+ARIA = ("egoexo4d", "hdepic", "nymeria")
+CONFIGS = {
+    "default": ExtractConfig(camera_motion="colored-icp"),
+    "motion": ExtractConfig(segmenter="motion", camera_motion="colored-icp"),
+    "slam": ExtractConfig(camera_motion="slam"),
+}
+
+
+class Recorder:
+    """Wraps the ingest stage's `extract` to keep each clip's camera motion and stage timings."""
+
+    def __init__(self):
+        self.camera: dict[str, np.ndarray] = {}
+        self.timings: dict[str, dict[str, float]] = {}
+        self.frames: dict[str, int] = {}
+        self._real = ingest_extract.extract
+
+    def __enter__(self):
+        def recording(clip, backends):
+            extraction = self._real(clip, backends)
+            self.camera[clip.clip_id] = extraction.start_from_camera
+            self.timings[clip.clip_id] = extraction.timings
+            self.frames[clip.clip_id] = clip.num_frames
+            return extraction
+
+        ingest_extract.extract = recording
+        return self
+
+    def __exit__(self, *exc):
+        ingest_extract.extract = self._real
+
+
+def run_ingest(corpus: Path, dataset: str, config: ExtractConfig, lake_root: Path, max_videos: int,
+               num_shards: int) -> tuple[Lake, Recorder, float, int]:
+    candidates = list_candidates(dataset, corpus / dataset)
+    chosen = sorted(candidates.videos)[:max_videos]
+    videos = {v: candidates.videos[v] for v in chosen}
+    clips = [c for c in candidates.clips if c["video_id"] in videos]
+    lake = Lake(str(lake_root))
+    units = plan_units(lake, dataset, {v: s.fingerprint for v, s in videos.items()}, num_shards)
+    started = time.perf_counter()
+    with Recorder() as recorder:
+        for unit in units:
+            try:
+                extract_unit(lake, unit, clips, videos, IngestConfig(extract=config), run_id="bench")
+            except Exception as exc:  # an unreadable input fails its unit; the bench goes on
+                print(f"  unit {unit.dataset}/{unit.shard}/{unit.part} failed: {type(exc).__name__}: {exc}")
+    return lake, recorder, time.perf_counter() - started, len(clips)
+
+
+def _read(lake: Lake, table: str) -> list[dict]:
+    try:
+        return lake.read_table(table).to_pylist()
+    except Exception:  # nothing committed
+        return []
+
+
+def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict:
+    gt_dir = corpus / "ground_truth" / dataset
+    actions = {r["clip_id"]: r for r in pq.read_table(gt_dir / "actions.parquet").to_pylist()}
+    gt_videos = {r["video_id"]: r for r in pq.read_table(gt_dir / "videos.parquet").to_pylist()}
+    trajectories = [r for r in _read(lake, "trajectories") if r["dataset"] == dataset]
+    clips = {r["clip_id"]: r for r in _read(lake, "clips") if r["dataset"] == dataset}
+    video_ids = {actions[r["clip_id"]]["video_id"] for r in trajectories if r["clip_id"] in actions}
+    frames = [r for r in pq.read_table(gt_dir / "frames.parquet").to_pylist() if r["video_id"] in video_ids]
+    poses = [r for r in pq.read_table(gt_dir / "object_poses.parquet").to_pylist() if r["video_id"] in video_ids]
+    by_video_f, by_video_o = defaultdict(list), defaultdict(list)
+    for r in frames:
+        by_video_f[r["video_id"]].append(r)
+    for r in poses:
+        by_video_o[r["video_id"]].append(r)
+    truths = {v: VideoTruth.from_tables(by_video_f[v], by_video_o[v]) for v in video_ids}
+
+    out = defaultdict(list)
+    errors = defaultdict(int)
+    for row in trajectories:
+        action = actions.get(row["clip_id"])
+        if action is None or action["failures"]:
+            continue
+        out["clean"].append(row["clip_id"])
+        if row["status"] != "ok":
+            errors[row["error"].split(":")[0]] += 1
+            continue
+        out["ok"].append(row["clip_id"])
+        fps = gt_videos[action["video_id"]]["fps"]
+        indices = np.rint(np.asarray(row["timestamps"]) * fps).astype(int)
+        gt = truths[action["video_id"]].reexpress(action["object"], indices)
+        e = trajectory_errors(gt, row["positions"], row["quaternions"])
+        for key in ("position_m", "origin_m", "rotation_deg"):
+            out[key].append(e[key][1:])
+        out["clip_position_m"].append(np.nanmedian(e["position_m"][1:]))
+        if row["clip_id"] in recorder.camera:
+            c = camera_errors(gt, recorder.camera[row["clip_id"]])
+            out["camera_m"].append(c["translation_m"][1:])
+            out["camera_deg"].append(c["rotation_deg"][1:])
+    if dataset == "ego4d":
+        for clip_id, clip in clips.items():
+            k = clip.get("intrinsics") or {}
+            v = gt_videos.get(clip["video_id"])
+            if v is not None and k.get("fx"):
+                out["focal"].append((clip["video_id"], k["fx"], v["fx"]))
+    out["errors"] = dict(errors)
+    return out
+
+
+def _stats(values: list[np.ndarray], scale: float) -> tuple[float, float]:
+    if not values:
+        return float("nan"), float("nan")
+    flat = np.concatenate([np.atleast_1d(v) for v in values]) * scale
+    flat = flat[np.isfinite(flat)]
+    if not len(flat):
+        return float("nan"), float("nan")
+    return float(np.median(flat)), float(np.percentile(flat, 90))
+
+
+def summary_line(name: str, result: dict) -> str:
+    clean, ok = len(result["clean"]), len(result["ok"])
+    pos, origin, rot = (_stats(result["position_m"], 1000), _stats(result["origin_m"], 1000),
+                        _stats(result["rotation_deg"], 1))
+    cam_t, cam_r = _stats(result["camera_m"], 1000), _stats(result["camera_deg"], 1)
+    rate = f"{ok}/{clean} ({100 * ok / clean:.0f}%)" if clean else "0/0"
+    return (f"| {name:<9} | {rate:>11} | {pos[0]:6.1f} / {pos[1]:6.1f} | {origin[0]:6.1f} / {origin[1]:6.1f} | "
+            f"{rot[0]:5.2f} / {rot[1]:6.2f} | {cam_t[0]:5.2f} / {cam_t[1]:5.2f} | {cam_r[0]:5.3f} / {cam_r[1]:5.3f} |")
+
+
+HEADER = ("| dataset   | ok / clean  | pos mm med / p90 | origin mm med / p90 | rot deg med / p90 | "
+          "cam mm med / p90 | cam deg med / p90 |\n|---|---|---|---|---|---|---|")
+
+
+def merge(results: list[dict]) -> dict:
+    merged = defaultdict(list)
+    for r in results:
+        for key, value in r.items():
+            if isinstance(value, list):
+                merged[key] += value
+    return merged
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--corpus", type=Path, help="an existing corpus (DIR/<dataset>, DIR/ground_truth/<dataset>)")
+    ap.add_argument("--datasets", default=",".join(DATASETS))
+    ap.add_argument("--configs", default="default,motion,slam",
+                    help="of: " + ", ".join(CONFIGS) + " (slam runs on the Aria datasets only)")
+    ap.add_argument("--videos", type=int, default=3, help="videos per dataset (keep it modest on 2 cores)")
+    ap.add_argument("--num-shards", type=int, default=2)
+    ap.add_argument("--clips", type=int, default=6, help="when generating: actions per dataset")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--fisheye-size", type=int, default=512)
+    ap.add_argument("--pinhole-size", default="480x360")
+    args = ap.parse_args(argv)
+    datasets = [d for d in args.datasets.split(",") if d]
+
+    with tempfile.TemporaryDirectory(prefix="extract-accuracy-") as tmp:
+        corpus = args.corpus
+        if corpus is None:
+            from tasks.synth import generate
+
+            corpus = Path(tmp) / "corpus"
+            width, height = (int(x) for x in args.pinhole_size.split("x"))
+            started = time.perf_counter()
+            for dataset in datasets:
+                generate(dataset, str(corpus), clips=args.clips, seed=args.seed, fisheye_size=args.fisheye_size,
+                         pinhole_size=(width, height), trajectory_hz=200, progress=False)
+            print(f"generated {corpus} in {time.perf_counter() - started:.0f} s")
+        print(f"corpus {corpus}: {args.videos} videos per dataset; GT re-expressed at each trajectory's start frame")
+        for config_name in args.configs.split(","):
+            config = CONFIGS[config_name]
+            names = [d for d in datasets if config_name != "slam" or d in ARIA]
+            results, speed = {}, []
+            for dataset in list(names):
+                try:
+                    lake, recorder, seconds, num_clips = run_ingest(corpus, dataset, config, Path(tmp) / config_name
+                                                                    / dataset, args.videos, args.num_shards)
+                except Exception as exc:  # e.g. an adapter failing on this corpus: report, go on with the rest
+                    print(f"  {dataset}: ingest failed: {type(exc).__name__}: {exc}")
+                    names.remove(dataset)
+                    continue
+                results[dataset] = evaluate(corpus, dataset, lake, recorder)
+                stage = defaultdict(float)
+                for timing in recorder.timings.values():
+                    for key, value in timing.items():
+                        stage[key] += value
+                speed.append((dataset, num_clips, sum(recorder.frames.values()), seconds, dict(stage)))
+            print(f"\n### {config_name}: segmenter={config.segmenter} depth={config.depth} tracker={config.tracker} "
+                  f"camera_motion={config.camera_motion}\n{HEADER}")
+            for dataset in names:
+                print(summary_line(dataset, results[dataset]))
+            print(summary_line("overall", merge(list(results.values()))))
+            for dataset in names:
+                if results[dataset]["errors"]:
+                    print(f"  {dataset} failures: {results[dataset]['errors']}")
+                clip_medians = np.array(results[dataset]["clip_position_m"]) * 1000
+                if len(clip_medians):
+                    print(f"  {dataset} per-clip median position error mm: {np.round(np.sort(clip_medians), 1)}")
+            for dataset, num_clips, frames, seconds, stage in speed:
+                stages = ", ".join(f"{k} {v:.1f}" for k, v in stage.items())
+                print(f"  speed {dataset}: {num_clips} clips in {seconds:.0f} s (ingest incl. decode/COLMAP), "
+                      f"{frames} extracted frames; extract stages s: {stages}")
+            if "ego4d" in results and results["ego4d"]["focal"]:
+                per_video = {v: (est, gt) for v, est, gt in results["ego4d"]["focal"]}
+                rel = [abs(est - gt) / gt * 100 for est, gt in per_video.values()]
+                print("  ego4d COLMAP focal: " + ", ".join(f"{v[:8]} est {est:.1f} gt {gt:.1f} px"
+                                                           for v, (est, gt) in per_video.items())
+                      + f"; median |error| {np.median(rel):.2f}%, max {np.max(rel):.2f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
