@@ -133,8 +133,12 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
     if mask is not None:
         size = gray[0].shape[::-1]
         stack = np.asarray(mask, bool)
-        if stack.ndim == 3:  # per-frame masks follow the object: no dilation, which would take in the hand
-            regions = [cv2.resize(m.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0 for m in stack]
+        if stack.ndim == 3:
+            # per-frame masks follow the object: its interior (eroded, away from the occluding hand's edges) moves
+            # only when the object does
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+            regions = [cv2.erode(cv2.resize(m.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST), kernel) > 0
+                       for m in stack]
         else:
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * params.mask_dilation_px + 1,) * 2)
             start = cv2.dilate(cv2.resize(stack.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST), kernel) > 0
@@ -144,12 +148,14 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
     v, u = np.mgrid[0:height, 0:width]
     design = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1).astype(np.float64)
     energy = np.zeros(len(frames) - 1)
+    # the median of the object's interior when it is tracked per frame; the 90th percentile of a dilated start mask
+    per_frame_percentile = 50 if mask is not None and np.ndim(mask) == 3 else 90
     for k in range(len(frames) - 1):
         flow = dis.calc(gray[k], gray[k + 1], None).reshape(-1, 2).astype(np.float64)
         residual = np.linalg.norm(flow - camera_flow(design, flow), axis=1)
         if regions is not None:
-            region = regions[k].ravel()
-            energy[k] = np.percentile(residual[region], 90) if region.any() else 0.0
+            region = regions[k].ravel() & regions[k + 1].ravel()
+            energy[k] = np.percentile(residual[region], per_frame_percentile) if region.any() else 0.0
         else:
             energy[k] = np.percentile(residual, 95)
     return energy
@@ -185,11 +191,9 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
         return first, last, f"no motion above {params.min_peak_px} px/step: window kept"
     baseline = float(np.percentile(smooth, 20))
     active = smooth >= baseline + params.relative_threshold * (smooth[peak] - baseline)
-    lo = hi = peak
-    while lo > 0 and active[lo - 1]:
-        lo -= 1
-    while hi < len(active) - 1 and active[hi + 1]:
-        hi += 1
+    # from the first to the last active step: a manipulation's motion pauses and resumes (grasp, carry, place),
+    # so the contiguous run around the peak alone would cut most of it off
+    lo, hi = int(np.argmax(active)), int(len(active) - 1 - np.argmax(active[::-1]))
     t_start = max(first, timestamps[lo] - params.padding_s)
     t_end = min(last, timestamps[hi + 1] + params.padding_s)
     if t_end - t_start < params.min_duration_s:
