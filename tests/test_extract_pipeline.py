@@ -7,6 +7,7 @@ from schemas.tables import from_rows
 from tasks.extract import ClipInput, ExtractConfig, build_backends, extract, failed_row
 from tasks.extract.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
                                   TooFewTrackedPointsError)
+from tasks.extract.backends import PipelineParams
 from tasks.extract.geometry import rotation_angle_deg
 from tasks.extract.toy_scene import make_clip
 
@@ -92,3 +93,20 @@ def test_missing_inputs_and_unknown_backends_are_named(short_clip):
     with pytest.raises(BackendError, match="unknown tracker backend 'spatracker'; known: cotracker, klt"):
         build_backends(ExtractConfig(tracker="spatracker"))
     assert issubclass(BackendError, ExtractionError)
+
+
+def test_object_hidden_for_a_few_frames_is_bridged_by_reseeding_from_the_masks():
+    """A plate (marked as the hand) hides the box completely over frames 5-7 while it is carried and turned: every
+    tracked point is lost, yet with per-frame oracle masks the chain of rigid fits bridges the gap."""
+    toy = make_clip(num_frames=14, size=(180, 240), seed=0, occluded_frames=(5, 7))
+    assert (toy.clip.masks[5:8].sum(axis=(1, 2)) == 0).all() and toy.clip.masks[8].sum() > 100
+    extraction = extract(toy.clip, build_backends(ExtractConfig()))
+    assert (extraction.tracked_points[5:8] == 0).all() and (extraction.tracked_points[8:] >= 6).all()
+    position, rotation = _errors(extraction, toy)
+    assert np.median(position) <= 0.005 and position.max() <= 0.01, np.round(position * 1000, 1)
+    # The same clip without the plate reaches 4.6 degrees at its end (35 degrees in 14 frames at 240 px).
+    assert np.median(rotation) <= 4.0 and rotation.max() <= 6.0, np.round(rotation, 2)
+    # A longer gap than the pipeline allows is still a failure, named by its frames.
+    strict = dataclasses.replace(ExtractConfig(), pipeline=dataclasses.replace(PipelineParams(), max_gap_frames=2))
+    with pytest.raises(TooFewTrackedPointsError, match="frames 5-7: too few object points for a rigid fit"):
+        extract(toy.clip, build_backends(strict))

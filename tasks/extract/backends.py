@@ -60,6 +60,13 @@ class PipelineParams:
     min_object_points: int = 6  # 3 make a rigid fit; twice that leaves RANSAC a choice
     min_sampled_points: int = 40  # erode small masks less until this many start points (or as many as there are)
     min_kept_fraction: float = 0.5  # the original drops a clip when a frame keeps under half the start points
+    # With per-frame object masks (oracle) the object points are re-sampled from the current frame's mask when the
+    # tracked set falls under `reseed_fraction` of its seeding size, and a clip fails only when no rigid fit of the
+    # object is possible for more than `max_gap_frames` consecutive frames (see pipeline._chained_fit); with a
+    # start mask alone `min_kept_fraction` applies as in the original.
+    reseed_fraction: float = 0.5
+    max_gap_frames: int = 6  # 0.4 s at the ingest's 15 fps: a hand closing over the object during the grasp
+    mask_slack_px: int = 3  # a tracked point farther than this outside frame t's object mask has left the object
     min_background_points: int = 10
     rotation_inlier_m: float = 0.01  # RANSAC inlier distance of the rigid object fit
     min_inlier_fraction: float = 0.3  # of the points still used; RANSAC consensus of 30% within 1 cm is rigid

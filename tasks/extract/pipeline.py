@@ -16,7 +16,7 @@ import numpy as np
 from tasks.extract.backends import Backends
 from tasks.extract.clip import ClipInput
 from tasks.extract.errors import EmptyMaskError, RotationFitError, TooFewTrackedPointsError
-from tasks.extract.geometry import backproject, quaternion_xyzw, sample_depth, transform_points
+from tasks.extract.geometry import backproject, project, quaternion_xyzw, rigid, sample_depth, transform_points
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.track import Tracks, grid_points
 
@@ -91,10 +91,11 @@ def mean_track(tracks: Tracks) -> np.ndarray:
 
 
 def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks: Tracks,
-                       margin_px: int, hand_masks: np.ndarray | None = None) -> np.ndarray:
+                       margin_px: int, hand_masks: np.ndarray | None = None,
+                       object_masks: np.ndarray | None = None) -> np.ndarray:
     """(T, H, W) static-pixel masks for registration: everything with depth except the object, taken as the start
     mask on frame 0 and the convex hull of the visible object tracks later, and except the hands where the clip
-    marks them, all grown by `margin_px`. (Without hand masks colored ICP's correspondence radius, the fitness
+    marks them, and except frame t's object mask where the clip has per-frame masks, all grown by `margin_px`. (Without hand masks colored ICP's correspondence radius, the fitness
     floor and the tracked-point check bound the hand's effect.)"""
     regions = np.isfinite(depth) & (depth > 0)
     kernel = _disk(margin_px)
@@ -105,6 +106,8 @@ def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks:
             cv2.fillConvexPoly(occupied, cv2.convexHull(points.round().astype(np.int32)), 1)
         if hand_masks is not None:
             occupied |= hand_masks[t].astype(np.uint8)
+        if object_masks is not None:  # per-frame object masks (oracle): the object wherever the tracks are lost
+            occupied |= object_masks[t].astype(np.uint8)
         regions[t] &= cv2.dilate(occupied, kernel) == 0
     return regions
 
@@ -141,6 +144,155 @@ def object_points(mask: np.ndarray, depth0: np.ndarray, p) -> np.ndarray:
     return best
 
 
+def _per_frame_masks(clip: ClipInput, backends: Backends) -> np.ndarray | None:
+    """The clip's per-frame object masks where the segmenter is the oracle (the object's visible pixels in every
+    frame); None for segmenters that give the start frame only (motion, grounded-sam)."""
+    if backends.config.segmenter != "oracle" or clip.masks is None:
+        return None
+    return np.asarray(clip.masks, dtype=bool)
+
+
+@dataclass
+class _Chained:
+    positions: np.ndarray
+    rotations: np.ndarray
+    track_2d: np.ndarray
+    tracked_points: np.ndarray
+    track_seconds: float
+
+
+@dataclass
+class _PointSet:
+    """Object points seeded at frame `start` and tracked from there: 3D at the seed frame in start-camera
+    coordinates, per later frame their 2D positions and whether they are usable."""
+    start: int
+    seed_points: np.ndarray  # (N, 3) start-camera coordinates at frame `start`
+    uv: np.ndarray  # (T - start, N, 2)
+    usable: np.ndarray  # (T - start, N)
+    z: np.ndarray  # (T - start, N)
+    drifted: np.ndarray  # (N,)
+
+
+def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks: np.ndarray, object_uv: np.ndarray,
+                 object_tracks: Tracks, start_from_camera: np.ndarray, start_centroid: np.ndarray) -> _Chained:
+    """Occlusion-robust rigid fit when every frame has an object mask (oracle).
+
+    Differences from the start-mask path (and from the original, which drops a clip as soon as one frame keeps
+    under half of the start points): the object motion is a chain of rigid fits. A point set seeded at frame s is
+    followed by the tracker; frame t's fit maps its 3D points at s to those at t (both in start-camera coordinates
+    through the camera motion), so the object's motion is M(t) = F_{s->t} M(s). When the set falls under
+    `reseed_fraction` of its seeding size, a new set is sampled from frame t's mask and continues the chain; a point
+    leaving frame t's mask (by `mask_slack_px`) counts as lost, since it went onto the hand that covers the object.
+    When no fit is possible (the hand hides the object, every track is lost), each following frame is bridged
+    directly to the last fitted frame: points sampled on that frame's mask, tracked over the two frames. The frames
+    in between are interpolated (position linear, rotation slerp), a trailing gap holds the last pose, and the clip
+    fails only when the gap exceeds `max_gap_frames`. The material point convention is unchanged: position(t) is
+    the start surface centroid moved by M(t)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    p = backends.config.pipeline
+    num_frames, intrinsics = clip.num_frames, clip.intrinsics
+    slack = _disk(p.mask_slack_px)
+    grown = np.stack([cv2.dilate(m.astype(np.uint8), slack) > 0 for m in masks])
+    track_seconds = 0.0
+
+    def inside(t: int, uv: np.ndarray) -> np.ndarray:
+        iu = np.clip(np.round(uv[:, 0]).astype(int), 0, masks.shape[2] - 1)
+        iv = np.clip(np.round(uv[:, 1]).astype(int), 0, masks.shape[1] - 1)
+        return grown[t, iv, iu]
+
+    def point_set(start: int, uv0: np.ndarray, tracks: Tracks | None = None) -> _PointSet:
+        nonlocal track_seconds
+        if tracks is None:
+            began = time.perf_counter()
+            tracks = backends.tracker.track(clip.frames[start:], uv0)
+            track_seconds += time.perf_counter() - began
+        z = np.stack([sample_depth(depth[start + k], tracks.uv[k]) for k in range(len(tracks.uv))])
+        usable = tracks.visible & np.isfinite(z)
+        for k in range(1, len(tracks.uv)):
+            usable[k] &= inside(start + k, tracks.uv[k])
+        seed = transform_points(start_from_camera[start], backproject(uv0, z[0], intrinsics))
+        return _PointSet(start, seed, tracks.uv, usable, z, np.zeros(len(uv0), dtype=bool))
+
+    def fit(seed_points: np.ndarray, uv: np.ndarray, z: np.ndarray, t: int, seed: int):
+        """Rigid fit seed -> frame t of the given correspondences, or None when too few are explained."""
+        if len(uv) < p.min_object_points:
+            return None
+        current = transform_points(start_from_camera[t], backproject(uv, z, intrinsics))
+        result = robust_kabsch(seed_points, current, p.rotation_inlier_m, seed=seed)
+        if result.inliers.sum() < max(p.min_object_points, p.min_inlier_fraction * len(uv)):
+            return None
+        return result
+
+    motion = np.tile(np.eye(4), (num_frames, 1, 1))  # object motion in start-camera coordinates, M(0) = I
+    fitted = np.zeros(num_frames, dtype=bool)
+    fitted[0] = True
+    tracked = np.zeros(num_frames, dtype=int)
+    tracked[0] = len(object_uv)
+    current = point_set(0, object_uv, object_tracks)
+    seeded_count = len(object_uv)
+    last_good = 0
+    for t in range(1, num_frames):
+        result = None
+        if current is not None:
+            k = t - current.start
+            used = current.usable[k] & ~current.drifted
+            result = fit(current.seed_points[used], current.uv[k, used], current.z[k, used], t, seed=t)
+            if result is not None:
+                current.drifted[np.nonzero(used)[0][~result.inliers]] = True
+                motion[t] = rigid(result.rotation, result.translation) @ motion[current.start]
+                tracked[t] = int(result.inliers.sum())
+                kept = int(used.sum())
+        if result is None:
+            # Bridge: points sampled on the last fitted frame's mask, tracked straight to frame t.
+            bridge_uv = object_points(masks[last_good], depth[last_good], p)
+            if len(bridge_uv) >= p.min_object_points:
+                began = time.perf_counter()
+                pair = backends.tracker.track(clip.frames[[last_good, t]], bridge_uv)
+                track_seconds += time.perf_counter() - began
+                z0 = sample_depth(depth[last_good], bridge_uv)
+                z1 = sample_depth(depth[t], pair.uv[1])
+                ok = pair.visible[1] & np.isfinite(z0) & np.isfinite(z1) & inside(t, pair.uv[1])
+                seed_points = transform_points(start_from_camera[last_good],
+                                               backproject(bridge_uv[ok], z0[ok], intrinsics))
+                result = fit(seed_points, pair.uv[1, ok], z1[ok], t, seed=t)
+                if result is not None:
+                    motion[t] = rigid(result.rotation, result.translation) @ motion[last_good]
+                    tracked[t] = int(result.inliers.sum())
+                    kept = 0  # re-seed below
+        if result is None:
+            if t - last_good > p.max_gap_frames:
+                raise TooFewTrackedPointsError(
+                    f"clip {clip.clip_id}: frames {last_good + 1}-{t}: too few object points for a rigid fit over "
+                    f"{t - last_good} frames, more than {p.max_gap_frames}")
+            continue
+        fitted[t] = True
+        last_good = t
+        if kept < max(p.min_object_points, p.reseed_fraction * seeded_count) and t < num_frames - 1:
+            uv = object_points(masks[t], depth[t], p)
+            if len(uv) >= p.min_object_points:
+                current, seeded_count = point_set(t, uv), len(uv)
+
+    positions = np.array([transform_points(m, start_centroid[None])[0] for m in motion])
+    rotations = motion[:, :3, :3].copy()
+    known = np.nonzero(fitted)[0]
+    for t in np.nonzero(~fitted)[0]:  # gaps: interpolated between the fits around them, else the last pose held
+        before, after = known[known < t].max(), known[known > t]
+        if len(after) == 0:
+            positions[t], rotations[t] = positions[before], rotations[before]
+            continue
+        after = after.min()
+        w = (t - before) / (after - before)
+        positions[t] = (1 - w) * positions[before] + w * positions[after]
+        slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([rotations[before], rotations[after]])))
+        rotations[t] = slerp([w]).as_matrix()[0]
+    # 2D track: the material point projected into each frame (the tracked sets change along the chain).
+    camera_points = np.array([transform_points(np.linalg.inv(start_from_camera[t]), positions[t][None])[0]
+                              for t in range(num_frames)])
+    track_2d = project(camera_points, intrinsics)
+    return _Chained(positions, rotations, track_2d, tracked, track_seconds)
+
+
 def extract(clip: ClipInput, backends: Backends) -> Extraction:
     """Stages 2-4 for one clip; raises an ExtractionError subclass when the clip cannot be extracted."""
     p = backends.config.pipeline
@@ -174,7 +326,8 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         usable = object_tracks.visible & np.isfinite(object_z)
         needed = max(p.min_object_points, int(np.ceil(p.min_kept_fraction * len(object_uv))))
         worst = int(np.argmin(usable.sum(axis=1)))
-        if usable[worst].sum() < needed:
+        per_frame_masks = _per_frame_masks(clip, backends)
+        if per_frame_masks is None and usable[worst].sum() < needed:
             raise TooFewTrackedPointsError(f"clip {clip.clip_id}: frame {worst} keeps {int(usable[worst].sum())} of "
                                            f"{len(object_uv)} object points, fewer than {needed}")
         background_kept = background_tracks.visible.sum(axis=1)
@@ -184,7 +337,8 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
                                            f"background points, fewer than {p.min_background_points}")
 
     with _timed(timings, "register"):
-        static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks)
+        static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks,
+                                    per_frame_masks)
         motion = backends.camera_motion.estimate(clip, depth, static, background_tracks)
 
     with _timed(timings, "rotate"):
@@ -192,28 +346,37 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         start_centroid = surface_centroid(mask, depth[0], clip)
         if start_centroid is None:
             start_centroid = start_points.mean(axis=0)
-        positions = np.tile(start_centroid, (clip.num_frames, 1))
-        rotations = np.tile(np.eye(3), (clip.num_frames, 1, 1))
-        drifted = np.zeros(len(object_uv), dtype=bool)
-        for t in range(1, clip.num_frames):
-            # A point the rigid fit rejected once has slid off the object (onto the hand, across a textureless
-            # patch): it stays out of later fits, like a track KLT lost.
-            used = usable[t] & ~drifted
-            current = transform_points(motion.start_from_camera[t],
-                                       backproject(object_tracks.uv[t, used], object_z[t, used], clip.intrinsics))
-            fit = robust_kabsch(start_points[used], current, p.rotation_inlier_m, seed=t)
-            if fit.inliers.sum() < max(p.min_object_points, p.min_inlier_fraction * used.sum()):
-                raise RotationFitError(f"clip {clip.clip_id}: frame {t}: rigid fit explains {int(fit.inliers.sum())}"
-                                       f" of {int(used.sum())} object points within {p.rotation_inlier_m} m")
-            rotations[t] = fit.rotation
-            drifted[np.nonzero(used)[0][~fit.inliers]] = True
-            # The start surface centroid moved by the fitted motion: the same material point in every frame, even
-            # when some points are lost or rejected (the centroid of the surviving points would wander across the
-            # object).
-            positions[t] = fit.apply(start_centroid[None])[0]
+        if per_frame_masks is not None:
+            chained = _chained_fit(clip, backends, depth, per_frame_masks, object_uv, object_tracks,
+                                   motion.start_from_camera, start_centroid)
+            timings["track"] += chained.track_seconds
+            timings["rotate"] = timings.get("rotate", 0.0) - chained.track_seconds
+            positions, rotations, object_track_2d, tracked = chained.positions, chained.rotations, \
+                chained.track_2d, chained.tracked_points
+        else:
+            positions = np.tile(start_centroid, (clip.num_frames, 1))
+            rotations = np.tile(np.eye(3), (clip.num_frames, 1, 1))
+            drifted = np.zeros(len(object_uv), dtype=bool)
+            for t in range(1, clip.num_frames):
+                # A point the rigid fit rejected once has slid off the object (onto the hand, across a textureless
+                # patch): it stays out of later fits, like a track KLT lost.
+                used = usable[t] & ~drifted
+                current = transform_points(motion.start_from_camera[t],
+                                           backproject(object_tracks.uv[t, used], object_z[t, used], clip.intrinsics))
+                fit = robust_kabsch(start_points[used], current, p.rotation_inlier_m, seed=t)
+                if fit.inliers.sum() < max(p.min_object_points, p.min_inlier_fraction * used.sum()):
+                    raise RotationFitError(f"clip {clip.clip_id}: frame {t}: rigid fit explains {int(fit.inliers.sum())}"
+                                           f" of {int(used.sum())} object points within {p.rotation_inlier_m} m")
+                rotations[t] = fit.rotation
+                drifted[np.nonzero(used)[0][~fit.inliers]] = True
+                # The start surface centroid moved by the fitted motion: the same material point in every frame, even
+                # when some points are lost or rejected (the centroid of the surviving points would wander across the
+                # object).
+                positions[t] = fit.apply(start_centroid[None])[0]
+            object_track_2d, tracked = mean_track(object_tracks), usable.sum(axis=1)
 
     return Extraction(
         clip=clip, backend_names=backends.names(), start_mask=mask, positions=positions, rotations=rotations,
-        object_track_2d=mean_track(object_tracks), background_track_2d=mean_track(background_tracks),
-        tracked_points=usable.sum(axis=1), registration_fitness=motion.fitness, registration_rmse=motion.rmse,
+        object_track_2d=object_track_2d, background_track_2d=mean_track(background_tracks),
+        tracked_points=tracked, registration_fitness=motion.fitness, registration_rmse=motion.rmse,
         start_from_camera=motion.start_from_camera, timings=timings)

@@ -141,8 +141,11 @@ def _ease(fraction: np.ndarray) -> np.ndarray:
 
 def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: float = 20.0, camera_motion: bool = True,
               object_translation=(0.10, 0.04, 0.08), object_rotation_deg: float = 35.0, seed: int = 0,
-              clip_id: str = "toy-clip") -> ToyClip:
-    """A clip of a box picked up, carried and turned while the camera sways like a head; frame 0 is the start."""
+              clip_id: str = "toy-clip", occluded_frames: tuple[int, int] | None = None) -> ToyClip:
+    """A clip of a box picked up, carried and turned while the camera sways like a head; frame 0 is the start.
+
+    `occluded_frames` (first, last): over those frames a textured plate (the "hand", marked in `hand_masks`) slides
+    across halfway between the camera and the box and hides it completely; elsewhere it is out of view."""
     rng = np.random.default_rng(seed)
     height, width = size
     focal = 0.9 * width
@@ -167,16 +170,23 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     eye, target = np.array([0.05, -0.45, 0.40]), np.array([0.0, 0.02, 0.03])
     world_from_camera = np.stack([look_at(eye + sway[i], target + gaze[i]) for i in range(num_frames)])
 
-    frames, depth, masks = [], [], []
+    occluder = Box(np.array([0.06, 0.06, 0.005]), smooth_texture(rng))
+    frames, depth, masks, hands = [], [], [], []
     for i in range(num_frames):
-        rgb, z, surface = render(world_from_camera[i], intrinsics, size, table_texture,
-                                 [(moving, world_from_object[i]), (static, world_from_static)])
-        frames.append(rgb), depth.append(z), masks.append(surface == 0)
-    frames, depth, masks = np.stack(frames), np.stack(depth), np.stack(masks)
+        boxes = [(moving, world_from_object[i]), (static, world_from_static)]
+        if occluded_frames is not None and occluded_frames[0] <= i <= occluded_frames[1]:
+            # Facing the camera, halfway to the box, sliding 1 cm per frame across the view.
+            camera_from_plate = rigid(np.eye(3), np.zeros(3))
+            object_camera = transform_points(np.linalg.inv(world_from_camera[i]), world_from_object[i][:3, 3][None])[0]
+            camera_from_plate[:3, 3] = 0.5 * object_camera + np.array([0.01 * (i - occluded_frames[0]) - 0.01, 0, 0])
+            boxes.append((occluder, world_from_camera[i] @ camera_from_plate))
+        rgb, z, surface = render(world_from_camera[i], intrinsics, size, table_texture, boxes)
+        frames.append(rgb), depth.append(z), masks.append(surface == 0), hands.append(surface == 2)
+    frames, depth, masks, hands = np.stack(frames), np.stack(depth), np.stack(masks), np.stack(hands)
 
     clip = ClipInput(clip_id=clip_id, object_name="box", frames=frames, timestamps=np.arange(num_frames) / fps,
                      intrinsics=intrinsics, depth=depth, masks=masks, world_from_camera=world_from_camera,
-                     dataset="toy")
+                     dataset="toy", hand_masks=hands if occluded_frames is not None else None)
     start_positions, start_rotations = ground_truth(clip, world_from_object)
     return ToyClip(clip, world_from_object, start_positions, start_rotations)
 
