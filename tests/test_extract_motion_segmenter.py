@@ -1,12 +1,10 @@
-import dataclasses
-
 import numpy as np
 import pytest
 
 from tasks.extract import ExtractConfig, build_backends, extract
-from tasks.extract.errors import BackendError, EmptyMaskError
+from tasks.extract.errors import EmptyMaskError
 from tasks.extract.geometry import rotation_angle_deg
-from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams
+from tasks.extract.segment import MotionSegmenter
 from tasks.extract.toy_scene import make_clip
 
 
@@ -41,18 +39,3 @@ def test_nothing_moving_is_an_empty_mask():
     still = make_clip(num_frames=6, size=(120, 160), object_translation=(0, 0, 0), object_rotation_deg=0.0, seed=2)
     with pytest.raises(EmptyMaskError):
         extract(still.clip, build_backends(ExtractConfig(segmenter="motion", camera_motion="slam")))
-
-
-def test_motion_segmenter_never_returns_hand_pixels(moving_object_clip):
-    """Marked hand pixels are excluded: mark the moving box's right half as the hand and the mask keeps off it."""
-    clip = moving_object_clip.clip
-    hands = np.zeros_like(clip.masks)
-    columns = np.nonzero(clip.masks[0].any(axis=0))[0]
-    hands[0][:, columns.mean().astype(int):] = clip.masks[0][:, columns.mean().astype(int):]
-    mask = MotionSegmenter().segment(dataclasses.replace(clip, hand_masks=hands), clip.depth)
-    assert mask.sum() > 0.2 * clip.masks[0].sum() and not (mask & hands[0]).any()
-
-
-def test_unknown_motion_detector_is_named():
-    with pytest.raises(BackendError, match="unknown motion.detector 'yolo'"):
-        build_backends(ExtractConfig(segmenter="motion", motion=MotionSegmenterParams(detector="yolo")))

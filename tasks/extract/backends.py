@@ -109,13 +109,6 @@ def _grounded_sam(config: ExtractConfig):
     return GroundedSamSegmenter(config.grounded_sam)
 
 
-def _motion(config: ExtractConfig):
-    detector = config.motion.detector
-    if detector not in ("", "grounded-sam"):
-        raise BackendError(f"unknown motion.detector {detector!r}; known: '' (none), grounded-sam")
-    return MotionSegmenter(config.motion, _grounded_sam(config) if detector else None)
-
-
 def _cotracker(config: ExtractConfig):
     from tasks.extract.cotracker import CoTrackerTracker  # imports torch: only when chosen
 
@@ -126,7 +119,7 @@ FACTORIES: dict[str, dict[str, Callable[[ExtractConfig], object]]] = {
     "depth": {"sensor": lambda config: SensorDepth(),
               "depth-anything": lambda config: _depth_anything(config)},
     "segmenter": {"oracle": lambda config: OracleSegmenter(),
-                  "motion": lambda config: _motion(config),
+                  "motion": lambda config: MotionSegmenter(config.motion),
                   "grounded-sam": _grounded_sam},
     "tracker": {"klt": lambda config: KLTTracker(config.klt),
                 "cotracker": _cotracker},

@@ -35,13 +35,6 @@ class MotionSegmenterParams:
     fit_stride_px: int = 4  # pixels sampled for the rigid fit
     opening_px: int = 2  # removes speckle before picking a component
     min_area_fraction: float = 0.002  # components smaller than this share of the image are noise
-    hand_margin_px: int = 6  # hand pixels (ClipInput.hand_masks), grown by this, are never the object
-    # A component whose median depth is farther than this from the hand's (else from the image centre's) is the
-    # background seen moving through a flow error, a passer-by, or the room behind the table.
-    max_depth_gap_m: float = 0.3
-    # "grounded-sam": prefer the moving component inside the narrated object's detection box (grounded_sam weights);
-    # "" uses motion alone.
-    detector: str = ""
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
@@ -87,9 +80,8 @@ class MotionSegmenter:
 
     name = "motion"
 
-    def __init__(self, params: MotionSegmenterParams = MotionSegmenterParams(), detector=None):
+    def __init__(self, params: MotionSegmenterParams = MotionSegmenterParams()):
         self.params = params
-        self.detector = detector  # anything with detect(image, object_name) -> (boxes, scores): GroundedSamSegmenter
 
     def moving_pixels(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
         """(H, W) bool: start-frame pixels that move independently in at least half of the pairs where their
@@ -105,65 +97,22 @@ class MotionSegmenter:
         return (votes > 0) & (votes >= 0.5 * reliable_pairs)
 
     def segment(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
-        """The moving component most likely the manipulated object: the wearer's hands are excluded (where the clip
-        marks them), components far in depth from the hand (or the image centre) are rejected, and among the rest
-        the score is area / (1 + (2 d)^2), d the normalized distance of the centroid to the image centre or the
-        nearest hand pixel, whichever is smaller; with a detector, components overlapping the narrated object's
-        box win over those that do not."""
         p = self.params
         moving = self.moving_pixels(clip, depth).astype(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.opening_px + 1, 2 * p.opening_px + 1))
         moving = cv2.morphologyEx(cv2.morphologyEx(moving, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
-        height, width = moving.shape
-        hand = None
-        if clip.hand_masks is not None and clip.hand_masks[0].any():
-            hand = np.asarray(clip.hand_masks[0], dtype=bool)
-            grown = cv2.dilate(hand.astype(np.uint8), cv2.getStructuringElement(
-                cv2.MORPH_ELLIPSE, (2 * p.hand_margin_px + 1, 2 * p.hand_margin_px + 1)))
-            moving[grown > 0] = 0
-            moving = cv2.morphologyEx(moving, cv2.MORPH_OPEN, kernel)  # slivers left along the hand's outline
-        z0 = np.where(np.isfinite(depth[0]) & (depth[0] > 0), depth[0], np.nan)
-        reference_z = np.nan
-        if hand is not None and np.isfinite(z0[hand]).any():
-            reference_z = float(np.nanmedian(z0[hand]))
-        if not np.isfinite(reference_z):
-            centre_box = z0[height // 3:2 * height // 3, width // 3:2 * width // 3]
-            reference_z = float(np.nanmedian(centre_box)) if np.isfinite(centre_box).any() else np.nan
-        hand_distance = None
-        if hand is not None:
-            hand_distance = cv2.distanceTransform((~hand).astype(np.uint8), cv2.DIST_L2, 5)
-        box = self._detection(clip)
         count, labels, stats, centroids = cv2.connectedComponentsWithStats(moving, connectivity=8)
+        height, width = moving.shape
         centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
-        best, best_key = 0, (False, 0.0)
+        best, best_score = 0, 0.0
         for label in range(1, count):
             area = stats[label, cv2.CC_STAT_AREA]
             if area < p.min_area_fraction * height * width:
                 continue
-            component = labels == label
-            z = z0[component]
-            if np.isfinite(reference_z) and np.isfinite(z).any() and abs(np.nanmedian(z) - reference_z) > \
-                    p.max_depth_gap_m:
-                continue
-            # Egocentric framing: the manipulated object sits near the centre or next to the hand; a big region at
-            # the border is more likely the other hand or a passer-by.
+            # Egocentric framing: the manipulated object sits near the centre; a big region at the border is
+            # more likely the other hand or a passer-by.
             distance = np.linalg.norm(centroids[label] - centre) / half_diagonal
-            if hand_distance is not None:
-                distance = min(distance, float(hand_distance[component].min()) / half_diagonal)
             score = area / (1.0 + (2.0 * distance) ** 2)
-            in_box = False
-            if box is not None:
-                x0, y0, x1, y1 = box
-                v, u = np.nonzero(component)
-                in_box = np.mean((u >= x0) & (u <= x1) & (v >= y0) & (v <= y1)) > 0.5
-            key = (in_box, score)
-            if key > best_key:
-                best, best_key = label, key
+            if score > best_score:
+                best, best_score = label, score
         return labels == best if best else np.zeros_like(moving, dtype=bool)
-
-    def _detection(self, clip: ClipInput):
-        """The best detection box (x0, y0, x1, y1) of the narrated object on the start frame, or None."""
-        if self.detector is None or not clip.object_name:
-            return None
-        boxes, _ = self.detector.detect(clip.frames[0], clip.object_name)
-        return None if len(boxes) == 0 else tuple(float(x) for x in boxes[0])
