@@ -19,7 +19,7 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole pipeline on the embedded synthetic default and print statistics")
     add_lake_option(p)
     p.add_argument("--out", default="./demo", help="folder for the corpus, exports and pictures (default %(default)s)")
-    p.add_argument("--clips", type=int, default=6, help="synthetic actions per dataset (default %(default)s)")
+    p.add_argument("--clips", type=int, default=3, help="synthetic actions per dataset (default %(default)s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rollouts", type=int, default=5, help="evaluation rollouts per task (default %(default)s)")
     p.set_defaults(func=run)
@@ -53,7 +53,9 @@ def run(args) -> int:
     out = Path(args.out)
     corpus = out / "corpus"
     steps = [
-        ["synth", "--dataset", "all", "--out", str(corpus), "--clips", str(args.clips), "--seed", str(args.seed)],
+        # objects must cover enough pixels to track: a third of real Aria resolution (docs/synthetic-corpus.md)
+        ["synth", "--dataset", "all", "--out", str(corpus), "--clips", str(args.clips), "--seed", str(args.seed),
+         "--fisheye-size", "448", "--pinhole-size", "448x336", "--trajectory-hz", "200"],
     ]
     for argv in steps:
         if _step(argv):

@@ -18,8 +18,9 @@ REJECT_REASONS = ("extraction_failed", "too_short", "travel_distance", "bgts")
 
 @dataclass(frozen=True)
 class CurationParams:
-    # Chosen from the travel-distance distribution of clean synthetic actions (docs/curation.md).
-    delta_td: float = 1.0
+    # Chosen from the travel-distance distribution of clean synthetic actions: just above their maximum
+    # (docs/curation.md).
+    delta_td: float = 0.7
     delta_bgts: float = 0.7
     smoothing_window: int = 5
     min_frames: int = 2
