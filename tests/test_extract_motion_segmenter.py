@@ -39,3 +39,36 @@ def test_nothing_moving_is_an_empty_mask():
     still = make_clip(num_frames=6, size=(120, 160), object_translation=(0, 0, 0), object_rotation_deg=0.0, seed=2)
     with pytest.raises(EmptyMaskError):
         extract(still.clip, build_backends(ExtractConfig(segmenter="motion", camera_motion="slam")))
+
+
+def _stub_clip(hand):
+    from tasks.extract.clip import ClipInput, Intrinsics
+
+    height, width = 120, 160
+    hands = None if hand is None else np.stack([hand, hand])
+    return ClipInput(clip_id="stub", object_name="cup", frames=np.zeros((2, height, width, 3), np.uint8),
+                     timestamps=np.array([0.0, 0.1]), intrinsics=Intrinsics(100.0, 100.0, 79.5, 59.5),
+                     hand_masks=hands)
+
+
+def test_motion_segmenter_prefers_the_component_the_hand_holds():
+    """A big moving region at the image centre (a flow error on the far wall) loses to the small one touching the
+    hand at the hand's depth; a hand-adjacent region far behind the hand loses to it too; hand pixels never count;
+    without hand masks the centre rule decides."""
+    height, width = 120, 160
+    moving = np.zeros((height, width), bool)
+    moving[40:80, 60:100] = True  # big, central, far
+    moving[90:100, 20:30] = True  # small, right of the hand, at the hand's depth: the held object
+    moving[10:20, 10:22] = True  # touches the hand's top, far behind it
+    hand = np.zeros((height, width), bool)
+    hand[20:100, 5:20] = True
+    moving[hand] = True  # the hand moves too
+    depth = np.full((2, height, width), 2.0, np.float32)
+    depth[:, 20:100, 5:20] = 0.6  # the hand
+    depth[:, 90:100, 20:30] = 0.65  # the held object
+    segmenter = MotionSegmenter()
+    segmenter.moving_pixels = lambda clip, depth: moving
+    mask = segmenter.segment(_stub_clip(hand), depth)
+    assert mask[95, 25] and not mask[60, 80] and not mask[15, 15] and not (mask & hand).any()
+    assert 80 <= mask.sum() <= 100
+    assert segmenter.segment(_stub_clip(None), depth)[60, 80]  # no hand masks: the centre rule

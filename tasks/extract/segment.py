@@ -35,6 +35,17 @@ class MotionSegmenterParams:
     fit_stride_px: int = 4  # pixels sampled for the rigid fit
     opening_px: int = 2  # removes speckle before picking a component
     min_area_fraction: float = 0.002  # components smaller than this share of the image are noise
+    # Where the clip marks the wearer's hands (ClipInput.hand_masks), their pixels are never the object (no margin:
+    # a grown hand would erase the small objects it holds).
+    exclude_hands: bool = True
+    # The manipulated object moves because the hand holds it: a moving component within this many pixels of the
+    # start-frame hand mask is preferred over any other (0: no preference). Held objects are small in a 512 px
+    # egocentric frame (tens to hundreds of pixels), so these components need only `min_hand_component_px`.
+    hand_contact_px: int = 3
+    min_hand_component_px: int = 30
+    # Among hand-adjacent components, one farther than the hand by d metres (median depth) scores
+    # area / (1 + (d / scale)^2): the room behind the hand seen through a flow error (0: no depth term).
+    hand_depth_scale_m: float = 0.15
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
@@ -97,11 +108,25 @@ class MotionSegmenter:
         return (votes > 0) & (votes >= 0.5 * reliable_pairs)
 
     def segment(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
+        """The moving component most likely the manipulated object: with hand masks, the hand's pixels are excluded
+        and the biggest component touching the hand (discounted by its depth behind the hand) wins; without (or
+        when none touches the hand), the biggest region near the image centre."""
         p = self.params
         moving = self.moving_pixels(clip, depth).astype(np.uint8)
+        hand = None
+        if clip.hand_masks is not None and np.any(clip.hand_masks[0]):
+            hand = np.asarray(clip.hand_masks[0], dtype=bool)
+        if hand is not None and p.exclude_hands:
+            moving[hand] = 0
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.opening_px + 1, 2 * p.opening_px + 1))
         moving = cv2.morphologyEx(cv2.morphologyEx(moving, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
+        if hand is not None and p.exclude_hands:
+            moving[hand] = 0  # the closing may bridge over the hand
         count, labels, stats, centroids = cv2.connectedComponentsWithStats(moving, connectivity=8)
+        if hand is not None and p.hand_contact_px > 0:
+            best = self._hand_adjacent(labels, count, stats, hand, depth[0])
+            if best:
+                return labels == best
         height, width = moving.shape
         centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
         best, best_score = 0, 0.0
@@ -116,3 +141,25 @@ class MotionSegmenter:
             if score > best_score:
                 best, best_score = label, score
         return labels == best if best else np.zeros_like(moving, dtype=bool)
+
+    def _hand_adjacent(self, labels: np.ndarray, count: int, stats: np.ndarray, hand: np.ndarray,
+                       depth0: np.ndarray) -> int:
+        """The label of the best component touching the hand (grown by `hand_contact_px`), 0 if none."""
+        p = self.params
+        near = cv2.dilate(hand.astype(np.uint8), cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * p.hand_contact_px + 1, 2 * p.hand_contact_px + 1))) > 0
+        z0 = np.where(np.isfinite(depth0) & (depth0 > 0), depth0, np.nan)
+        hand_z = float(np.nanmedian(z0[hand])) if np.isfinite(z0[hand]).any() else np.nan
+        best, best_score = 0, 0.0
+        for label in np.unique(labels[near]):
+            area = stats[label, cv2.CC_STAT_AREA]
+            if label == 0 or area < p.min_hand_component_px:
+                continue
+            score = float(area)
+            if p.hand_depth_scale_m > 0 and np.isfinite(hand_z):
+                z = z0[labels == label]
+                behind = max(0.0, float(np.nanmedian(z)) - hand_z) if np.isfinite(z).any() else np.inf
+                score /= 1.0 + (behind / p.hand_depth_scale_m) ** 2
+            if score > best_score:
+                best, best_score = int(label), score
+        return best
