@@ -71,4 +71,14 @@ def test_motion_segmenter_prefers_the_component_the_hand_holds():
     mask = segmenter.segment(_stub_clip(hand), depth)
     assert mask[95, 25] and not mask[60, 80] and not mask[15, 15] and not (mask & hand).any()
     assert 80 <= mask.sum() <= 100
-    assert segmenter.segment(_stub_clip(None), depth)[60, 80]  # no hand masks: the centre rule
+
+    # No hand masks: the centre rule; an arm entering at the image border and the far room lose to a central
+    # region at the arm's depth.
+    moving = np.zeros((height, width), bool)
+    moving[30:110, 0:30] = True  # the arm, at the border
+    moving[5:35, 100:150] = True  # the room, far
+    moving[50:70, 70:90] = True  # the object
+    depth = np.full((2, height, width), 2.0, np.float32)
+    depth[:, 30:110, 0:30] = depth[:, 50:70, 70:90] = 0.6
+    mask = segmenter.segment(_stub_clip(None), depth)
+    assert mask[60, 80] and not mask[60, 10] and not mask[20, 120]

@@ -46,6 +46,11 @@ class MotionSegmenterParams:
     # Among hand-adjacent components, one farther than the hand by d metres (median depth) scores
     # area / (1 + (d / scale)^2): the room behind the hand seen through a flow error (0: no depth term).
     hand_depth_scale_m: float = 0.15
+    # Without a hand-adjacent component (no hand masks, or none touches the hand), the centre rule: a component
+    # touching the image border (an arm entering the frame) scores `border_discount` times as much (1: off), and
+    # one d metres deeper than the nearest candidate is divided by 1 + (d / depth_scale_m)^2 (0: off).
+    border_discount: float = 0.1
+    depth_scale_m: float = 0.3
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
@@ -110,7 +115,8 @@ class MotionSegmenter:
     def segment(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
         """The moving component most likely the manipulated object: with hand masks, the hand's pixels are excluded
         and the biggest component touching the hand (discounted by its depth behind the hand) wins; without (or
-        when none touches the hand), the biggest region near the image centre."""
+        when none touches the hand), the biggest region near the image centre, discounted at the image border and
+        by its depth behind the nearest candidate."""
         p = self.params
         moving = self.moving_pixels(clip, depth).astype(np.uint8)
         hand = None
@@ -129,15 +135,28 @@ class MotionSegmenter:
                 return labels == best
         height, width = moving.shape
         centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
+        eligible = [label for label in range(1, count)
+                    if stats[label, cv2.CC_STAT_AREA] >= p.min_area_fraction * height * width]
+        z0 = np.where(np.isfinite(depth[0]) & (depth[0] > 0), depth[0], np.nan)
+        median_z = {}
+        if p.depth_scale_m > 0:
+            for label in eligible:
+                z = z0[labels == label]
+                median_z[label] = float(np.nanmedian(z)) if np.isfinite(z).any() else np.inf
+        nearest_z = min(median_z.values(), default=np.inf)
         best, best_score = 0, 0.0
-        for label in range(1, count):
+        for label in eligible:
             area = stats[label, cv2.CC_STAT_AREA]
-            if area < p.min_area_fraction * height * width:
-                continue
             # Egocentric framing: the manipulated object sits near the centre; a big region at the border is
             # more likely the other hand or a passer-by.
             distance = np.linalg.norm(centroids[label] - centre) / half_diagonal
             score = area / (1.0 + (2.0 * distance) ** 2)
+            x, y, w, h = stats[label, :4]
+            if p.border_discount < 1 and (x == 0 or y == 0 or x + w == width or y + h == height):
+                score *= p.border_discount  # an arm entering the frame, the room swept in at the image's edge
+            if label in median_z and np.isfinite(nearest_z):
+                # The room behind the table seen moving through a flow error: deeper than the nearest candidate.
+                score /= 1.0 + ((median_z[label] - nearest_z) / p.depth_scale_m) ** 2
             if score > best_score:
                 best, best_score = label, score
         return labels == best if best else np.zeros_like(moving, dtype=bool)
