@@ -48,6 +48,7 @@ RUNS_DIR = "_ledger/runs"
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 # Parquet row groups: large enough for scan speed, small enough to keep per-shard writers' memory bounded.
 ROW_GROUP_SIZE = 128 * 1024
+_ATTEMPT_NAME = re.compile(r"\.a(\d{6,})\.[0-9a-f]+\.json$")
 _OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs"}
 
 
@@ -233,10 +234,10 @@ class Lake:
         """Open an attempt of the unit (stage, dataset, shard, part). On normal exit its files are committed; on an
         exception a failed ledger record is published, its files are removed, and the exception propagates."""
         _check_key("stage", stage), _check_key("dataset", dataset), _check_key("part", part)
-        previous = [m["attempt"] for m in self.manifests(stage) if m["dataset"] == dataset and m["shard"] == shard]
         att = Attempt(
             lake=self, stage=stage, dataset=dataset, shard=int(shard), part=part,
-            attempt=max(previous, default=0) + 1, run_id=run_id, flow_run_id=flow_run_id, rows_in=rows_in,
+            attempt=self._last_attempt(stage, dataset, int(shard)) + 1, run_id=run_id, flow_run_id=flow_run_id,
+            rows_in=rows_in,
             input_fingerprint=input_fingerprint, params_version=params_version, videos=dict(videos or {}),
         )
         try:
@@ -248,6 +249,16 @@ class Lake:
                 self.fs.rm(self._abs(rel))
             raise
         self._publish_json(self._manifest_rel(att), att._record("succeeded", None))
+
+    def _last_attempt(self, stage: str, dataset: str, shard: int) -> int:
+        """From the manifest names of this one shard folder: no manifest is read, so opening an attempt costs one
+        listing however large the ledger grows."""
+        folder = self._abs(f"{ATTEMPTS_DIR}/stage={stage}/dataset={dataset}/shard={shard}")
+        if not self.fs.exists(folder):
+            return 0
+        numbers = [int(m.group(1)) for p in self.fs.ls(folder, detail=False)
+                   if (m := _ATTEMPT_NAME.search(p.rsplit("/", 1)[-1]))]
+        return max(numbers, default=0)
 
     def _manifest_rel(self, att: Attempt) -> str:
         return (
