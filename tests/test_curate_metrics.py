@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from tasks.curate import metrics
+from tasks.extract.geometry import quaternion_xyzw_to_matrix
 
 
 def test_bgts_hand_computed_with_zero_motion_steps():
@@ -58,8 +59,8 @@ def test_rot6d_is_column_major_first_two_columns():
     r = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # +90 deg about z
     assert metrics.rot6d(r[None])[0] == pytest.approx([0, 1, 0, -1, 0, 0])
     q = np.array([[0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)]])
-    assert metrics.quaternions_to_matrices(q)[0] == pytest.approx(r)
-    assert metrics.rot6d(metrics.quaternions_to_matrices([[0, 0, 0, 1]]))[0] == pytest.approx([1, 0, 0, 0, 1, 0])
+    assert quaternion_xyzw_to_matrix(q)[0] == pytest.approx(r)
+    assert metrics.rot6d(quaternion_xyzw_to_matrix([[0, 0, 0, 1]]))[0] == pytest.approx([1, 0, 0, 0, 1, 0])
 
 
 def test_states_and_actions():

@@ -2,7 +2,8 @@
 import numpy as np
 
 from tasks.extract.geometry import quaternion_xyzw, rigid, rotation_from_axis_angle
-from tasks.synth.truth import VideoTruth, camera_errors, geodesic_deg, quat_xyzw_to_mat, trajectory_errors
+from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.synth.truth import VideoTruth, camera_errors, geodesic_deg, trajectory_errors
 
 
 def _rows(num_frames=10):
@@ -54,7 +55,7 @@ def test_errors_vanish_for_the_truth_and_measure_a_known_offset():
     assert np.allclose(e["position_m"], 0.005) and np.allclose(e["rotation_deg"], 5.0, atol=1e-6)
     c = camera_errors(gt, gt.start_from_camera)
     assert np.allclose(c["translation_m"], 0, atol=1e-9) and np.allclose(c["rotation_deg"], 0, atol=1e-5)
-    assert np.allclose(quat_xyzw_to_mat(quats), gt.rotations)
+    assert np.allclose(quaternion_xyzw_to_matrix(quats), gt.rotations)
 
 
 def test_an_object_invisible_at_the_start_has_no_material_point():

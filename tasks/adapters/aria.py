@@ -15,18 +15,11 @@ import pandas as pd
 from egolake.errors import InputError
 from tasks.adapters.base import Camera
 from tasks.camera import fisheye624
+from tasks.extract.geometry import quaternion_xyzw_to_matrix
 
 RGB_LABEL = "camera-rgb"
 POSE_COLUMNS = ["tracking_timestamp_us", "tx_world_device", "ty_world_device", "tz_world_device",
                 "qx_world_device", "qy_world_device", "qz_world_device", "qw_world_device"]
-
-
-def _quat_wxyz_to_matrix(w, x, y, z) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def read_rgb_calibration(path: Path, width: int) -> tuple[Camera, np.ndarray]:
@@ -52,7 +45,7 @@ def read_rgb_calibration(path: Path, width: int) -> tuple[Camera, np.ndarray]:
     try:
         w, (x, y, z) = t["UnitQuaternion"]
         t_dc = np.eye(4)
-        t_dc[:3, :3] = _quat_wxyz_to_matrix(w, x, y, z)
+        t_dc[:3, :3] = quaternion_xyzw_to_matrix([x, y, z, w])
         t_dc[:3, 3] = t["Translation"]
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, "line 1", "T_Device_Camera", "expected Translation and UnitQuaternion [w, [x, y, z]]") from exc
@@ -95,7 +88,7 @@ def world_from_camera(trajectory_csv: Path, device_times_ns: np.ndarray, t_devic
     out = np.empty((len(query), 4, 4))
     for i, ((x, y, z, w), p) in enumerate(zip(q, pos)):
         t_wd = np.eye(4)
-        t_wd[:3, :3] = _quat_wxyz_to_matrix(w, x, y, z)
+        t_wd[:3, :3] = quaternion_xyzw_to_matrix([x, y, z, w])
         t_wd[:3, 3] = p
         out[i] = t_wd @ t_device_camera @ upright
     return out

@@ -11,6 +11,7 @@ import pyarrow as pa
 from egolake.ids import episode_id
 from schemas import from_rows
 from tasks.curate import metrics
+from tasks.extract.geometry import quaternion_xyzw_to_matrix
 
 # A dropped episode gets the first reason that applies, in this order.
 REJECT_REASONS = ("extraction_failed", "too_short", "travel_distance", "bgts")
@@ -49,7 +50,7 @@ def curate_one(trajectory: dict, clip: dict | None, params: CurationParams) -> d
 
     positions = _series(trajectory["positions"], 3)
     smoothed = metrics.smooth_translations(positions, params.smoothing_window)
-    rotation_6d = metrics.rot6d(metrics.quaternions_to_matrices(_series(trajectory["quaternions"], 4)))
+    rotation_6d = metrics.rot6d(quaternion_xyzw_to_matrix(_series(trajectory["quaternions"], 4)))
     state = metrics.states(smoothed, rotation_6d)
     # D is measured on the raw positions: the jumps of a registration failure are what it must see.
     travel = metrics.travel_distance(positions)

@@ -46,20 +46,6 @@ def smooth_translations(positions: np.ndarray, window: int = 5) -> np.ndarray:
     return (csum[hi] - csum[lo]) / (hi - lo)[:, None]
 
 
-def quaternions_to_matrices(quaternions: np.ndarray) -> np.ndarray:
-    q = np.asarray(quaternions, dtype=np.float64).reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1),
-        ],
-        axis=1,
-    )
-
-
 def rot6d(rotations: np.ndarray) -> np.ndarray:
     """First two columns of each R, column-major: [R00, R10, R20, R01, R11, R21]."""
     r = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)

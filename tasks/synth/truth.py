@@ -23,21 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def quat_xyzw_to_mat(q) -> np.ndarray:
-    """(..., 4) unit quaternions (x, y, z, w) -> (..., 3, 3)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+from tasks.extract.geometry import quaternion_xyzw_to_matrix
 
 
 def pose(position, quaternion_xyzw) -> np.ndarray:
     out = np.eye(4)
-    out[:3, :3], out[:3, 3] = quat_xyzw_to_mat(quaternion_xyzw), position
+    out[:3, :3], out[:3, 3] = quaternion_xyzw_to_matrix(quaternion_xyzw), position
     return out
 
 
@@ -104,7 +95,7 @@ def trajectory_errors(gt: Reexpressed, positions, quaternions_xyzw) -> dict[str,
     """Per-frame errors of an estimated trajectory against its re-expressed GT: `position_m` (material point; NaN
     when the object is invisible at the start), `origin_m`, `rotation_deg` (angle of R_est^T R_gt)."""
     p = np.asarray(positions, dtype=np.float64)
-    r = quat_xyzw_to_mat(quaternions_xyzw)
+    r = quaternion_xyzw_to_matrix(quaternions_xyzw)
     out = {"origin_m": np.linalg.norm(p - gt.origin_positions, axis=1),
            "rotation_deg": geodesic_deg(np.swapaxes(r, -1, -2) @ gt.rotations)}
     out["position_m"] = (np.full(len(p), np.nan) if gt.positions is None

@@ -12,7 +12,8 @@ import pandas as pd
 from tasks.camera import fisheye624
 from tasks.synth.cameras import ARIA_T_DEVICE_RGB, FisheyeCamera
 from tasks.synth.frames import FrameTruth
-from tasks.synth.geometry import mat_to_quat, quat_to_mat
+from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.synth.geometry import mat_to_quat
 from tasks.synth.motion import Motion
 from tasks.synth.plan import VideoPlan
 
@@ -64,7 +65,7 @@ def write_time_csv(path: Path, video: RenderedVideo) -> None:
 def _t_device_camera() -> np.ndarray:
     w, (x, y, z) = ARIA_T_DEVICE_RGB["UnitQuaternion"]
     t = np.eye(4)
-    t[:3, :3] = quat_to_mat([w, x, y, z])
+    t[:3, :3] = quaternion_xyzw_to_matrix([x, y, z, w])
     t[:3, 3] = ARIA_T_DEVICE_RGB["Translation"]
     return t
 
