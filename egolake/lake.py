@@ -40,7 +40,7 @@ from fsspec.implementations.local import LocalFileSystem
 from egolake import __version__
 from egolake.errors import LakeError
 from schemas import SCHEMA_VERSION, TABLE_ZONE, validate
-from schemas.tables import LEDGER, RUNS
+from schemas.tables import LEDGER, RUNS, TABLES
 
 ZONES = ("bronze", "silver", "gold", "_ledger")
 ATTEMPTS_DIR = "_ledger/attempts"
@@ -296,8 +296,6 @@ class Lake:
                    columns: list[str] | None = None) -> pa.Table:
         """All committed rows of `table` (optionally of one dataset / shard). A file that cannot be read is an error
         naming it."""
-        from schemas.tables import TABLES
-
         schema = TABLES[table]
         parts = []
         for uri in self.committed_files(table):

@@ -1,5 +1,5 @@
 """Random but schema-exact rows of the lake tables, built column-wise with numpy (fast enough for millions of rows).
-Used by the lake benchmark, the storage tests and `egolake demo --rows-only`; not a model of real data."""
+Used by the lake benchmark and the storage tests; not a model of real data."""
 from __future__ import annotations
 
 import numpy as np

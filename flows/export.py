@@ -13,11 +13,15 @@ from egolake.lake import Lake
 from tasks.export.lerobot import DatasetPlan, ExportParams, plan_export, write_dataset
 
 
+def _summary(plan: DatasetPlan, written: bool) -> dict:
+    return {"root": str(plan.root), "fps": plan.fps, "episodes": len(plan.episodes), "frames": plan.num_frames,
+            "written": written}
+
+
 @task(name="export-dataset", cache_policy=NO_CACHE, tags=["export"], task_run_name="export-{plan.fps}fps")
 def export_dataset(plan: DatasetPlan, clips: dict[str, dict], params: ExportParams) -> dict:
     write_dataset(plan, clips, params)
-    return {"root": str(plan.root), "fps": plan.fps, "episodes": len(plan.episodes), "frames": plan.num_frames,
-            "written": True}
+    return _summary(plan, written=True)
 
 
 @flow(name="export")
@@ -29,7 +33,6 @@ def export(lake: str, out: str, name: str = ExportParams.name, image_size: int =
     current = [plan for plan in plans if fresh[id(plan)]]
     futures = [export_dataset.submit(plan, clips, params) for plan in plans if not fresh[id(plan)]]
     wait(futures)
-    results = [{"root": str(p.root), "fps": p.fps, "episodes": len(p.episodes), "frames": p.num_frames,
-                "written": False} for p in current]
+    results = [_summary(p, written=False) for p in current]
     results += [f.result() for f in futures]  # raises (the run ends Failed) when a dataset failed to write
     return {"datasets": sorted(results, key=lambda r: r["fps"])}

@@ -52,14 +52,10 @@ def run(args) -> int:
 
     out = Path(args.out)
     corpus = out / "corpus"
-    steps = [
-        # objects must cover enough pixels to track: a third of real Aria resolution (docs/synthetic-corpus.md)
-        ["synth", "--dataset", "all", "--out", str(corpus), "--clips", str(args.clips), "--seed", str(args.seed),
-         "--fisheye-size", "448", "--pinhole-size", "448x336", "--trajectory-hz", "200"],
-    ]
-    for argv in steps:
-        if _step(argv):
-            return 1
+    # objects must cover enough pixels to track: about a third of real Aria resolution (docs/extraction.md)
+    if _step(["synth", "--dataset", "all", "--out", str(corpus), "--clips", str(args.clips), "--seed", str(args.seed),
+              "--fisheye-size", "448", "--pinhole-size", "448x336", "--trajectory-hz", "200"]):
+        return 1
     lake = Lake(args.lake)
     ingest = ["ingest", "--lake", lake.url, "--shards", "2",
               *[a for d in DATASETS for a in ("--source", f"{d}={corpus / d}")]]

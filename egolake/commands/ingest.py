@@ -90,6 +90,9 @@ def _extract_options(args) -> dict:
     for name in ("segmenter", "depth", "tracker", "camera_motion", "action"):
         if getattr(args, name) is not None:
             options[name] = getattr(args, name)
+    from tasks.extract.config_io import extract_config
+
+    extract_config(options)  # unknown settings are an error now, not inside the flow run
     return options
 
 

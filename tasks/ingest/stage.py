@@ -24,8 +24,6 @@ class DatasetPlan:
     units: list[Unit]
     clips: list[dict] = field(repr=False)
     videos: dict[str, VideoSource] = field(repr=False)
-    candidates: int = 0
-    rejected: int = 0
 
     def clips_of(self, unit: Unit) -> list[dict]:
         return [c for c in self.clips if c["video_id"] in unit.videos]
@@ -48,7 +46,7 @@ def plan_dataset(lake: Lake, dataset: str, root: str | Path, num_shards: int | N
         att.write("rejects", from_rows("rejects", [vars(r) for r in found.rejects]))
     fingerprints = {v: s.fingerprint for v, s in found.videos.items()}
     units = plan_units(lake, dataset, fingerprints, num_shards) if plan_new else []
-    return DatasetPlan(dataset, str(root), units, found.clips, found.videos, len(found.clips), len(found.rejects))
+    return DatasetPlan(dataset, str(root), units, found.clips, found.videos)
 
 
 @dataclass(frozen=True)
