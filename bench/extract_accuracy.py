@@ -26,23 +26,25 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
-from tasks.extract.backends import ExtractConfig  # noqa: E402
+from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
 from tasks.ingest import extract as ingest_extract  # noqa: E402
 from tasks.ingest.extract import IngestConfig, extract_unit  # noqa: E402
 from tasks.ingest.plan import plan_units  # noqa: E402
-from tasks.synth.truth import VideoTruth, camera_errors, trajectory_errors  # noqa: E402
+from tasks.synth.truth import CorpusTruth, camera_errors, trajectory_errors  # noqa: E402
 
 DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 ARIA = ("egoexo4d", "hdepic", "nymeria")
 CONFIGS = {
     "default": ExtractConfig(camera_motion="colored-icp"),
     "motion": ExtractConfig(segmenter="motion", camera_motion="colored-icp"),
+    # the original's rule with a start mask alone: drop a clip when a frame keeps under half of the start points
+    "motion-original": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                                     pipeline=PipelineParams(chain_start_mask=False)),
     "slam": ExtractConfig(camera_motion="slam"),
 }
 
@@ -97,39 +99,28 @@ def _read(lake: Lake, table: str) -> list[dict]:
 
 
 def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict:
-    gt_dir = corpus / "ground_truth" / dataset
-    actions = {r["clip_id"]: r for r in pq.read_table(gt_dir / "actions.parquet").to_pylist()}
-    gt_videos = {r["video_id"]: r for r in pq.read_table(gt_dir / "videos.parquet").to_pylist()}
+    truth = CorpusTruth(corpus, dataset)
     trajectories = [r for r in _read(lake, "trajectories") if r["dataset"] == dataset]
     clips = {r["clip_id"]: r for r in _read(lake, "clips") if r["dataset"] == dataset}
-    video_ids = {actions[r["clip_id"]]["video_id"] for r in trajectories if r["clip_id"] in actions}
-    frames = [r for r in pq.read_table(gt_dir / "frames.parquet").to_pylist() if r["video_id"] in video_ids]
-    poses = [r for r in pq.read_table(gt_dir / "object_poses.parquet").to_pylist() if r["video_id"] in video_ids]
-    by_video_f, by_video_o = defaultdict(list), defaultdict(list)
-    for r in frames:
-        by_video_f[r["video_id"]].append(r)
-    for r in poses:
-        by_video_o[r["video_id"]].append(r)
-    truths = {v: VideoTruth.from_tables(by_video_f[v], by_video_o[v]) for v in video_ids}
-
     out = defaultdict(list)
     errors = defaultdict(int)
     for row in trajectories:
-        action = actions.get(row["clip_id"])
-        if action is None or action["failures"]:
+        if not truth.is_clean(row["clip_id"]):
             continue
+        action = truth.actions[row["clip_id"]]
         out["clean"].append(row["clip_id"])
         if row["status"] != "ok":
             errors[row["error"].split(":")[0]] += 1
+            out["clip_lines"].append(f"{row['clip_id'][:8]} {action['object']:<12} failed  {row['error'][:90]}")
             continue
         out["ok"].append(row["clip_id"])
-        fps = gt_videos[action["video_id"]]["fps"]
-        indices = np.rint(np.asarray(row["timestamps"]) * fps).astype(int)
-        gt = truths[action["video_id"]].reexpress(action["object"], indices)
+        gt = truth.reexpress(row)
         e = trajectory_errors(gt, row["positions"], row["quaternions"])
         for key in ("position_m", "origin_m", "rotation_deg"):
             out[key].append(e[key][1:])
-        out["clip_position_m"].append(np.nanmedian(e["position_m"][1:]))
+        out["clip_lines"].append(f"{row['clip_id'][:8]} {action['object']:<12} ok      position "
+                                 f"{1000 * np.nanmedian(e['position_m'][1:]):6.1f} mm, rotation "
+                                 f"{np.nanmedian(e['rotation_deg'][1:]):5.1f} deg median")
         if row["clip_id"] in recorder.camera:
             c = camera_errors(gt, recorder.camera[row["clip_id"]])
             out["camera_m"].append(c["translation_m"][1:])
@@ -137,7 +128,7 @@ def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict
     if dataset == "ego4d":
         for clip_id, clip in clips.items():
             k = clip.get("intrinsics") or {}
-            v = gt_videos.get(clip["video_id"])
+            v = truth.videos.get(clip["video_id"])
             if v is not None and k.get("fx"):
                 out["focal"].append((clip["video_id"], k["fx"], v["fx"]))
     out["errors"] = dict(errors)
@@ -184,6 +175,7 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", default="default,motion,slam",
                     help="of: " + ", ".join(CONFIGS) + " (slam runs on the Aria datasets only)")
     ap.add_argument("--videos", type=int, default=3, help="videos per dataset (keep it modest on 2 cores)")
+    ap.add_argument("--per-clip", action="store_true", help="one line per clean clip: object, status, errors")
     ap.add_argument("--num-shards", type=int, default=2)
     ap.add_argument("--clips", type=int, default=6, help="when generating: actions per dataset")
     ap.add_argument("--seed", type=int, default=1)
@@ -231,9 +223,9 @@ def main(argv=None) -> int:
             for dataset in names:
                 if results[dataset]["errors"]:
                     print(f"  {dataset} failures: {results[dataset]['errors']}")
-                clip_medians = np.array(results[dataset]["clip_position_m"]) * 1000
-                if len(clip_medians):
-                    print(f"  {dataset} per-clip median position error mm: {np.round(np.sort(clip_medians), 1)}")
+                if args.per_clip:
+                    for line in results[dataset]["clip_lines"]:
+                        print(f"  {dataset} {line}")
             for dataset, num_clips, frames, seconds, stage in speed:
                 stages = ", ".join(f"{k} {v:.1f}" for k, v in stage.items())
                 print(f"  speed {dataset}: {num_clips} clips in {seconds:.0f} s (ingest incl. decode/COLMAP), "

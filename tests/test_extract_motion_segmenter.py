@@ -1,11 +1,15 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
 from tasks.extract import ExtractConfig, build_backends, extract
-from tasks.extract.errors import EmptyMaskError
+from tasks.extract.backends import PipelineParams
+from tasks.extract.clip import Intrinsics
+from tasks.extract.errors import EmptyMaskError, TooFewTrackedPointsError
 from tasks.extract.geometry import rotation_angle_deg
-from tasks.extract.segment import MotionSegmenter
-from tasks.extract.toy_scene import make_clip
+from tasks.extract.segment import MotionEvidence, MotionSegmenter, MotionSegmenterParams, independent_motion
+from tasks.extract.toy_scene import make_clip, smooth_texture
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +71,7 @@ def test_motion_segmenter_prefers_the_component_the_hand_holds():
     depth[:, 20:100, 5:20] = 0.6  # the hand
     depth[:, 90:100, 20:30] = 0.65  # the held object
     segmenter = MotionSegmenter()
-    segmenter.moving_pixels = lambda clip, depth: moving
+    segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, np.zeros_like(moving))
     mask = segmenter.segment(_stub_clip(hand), depth)
     assert mask[95, 25] and not mask[60, 80] and not mask[15, 15] and not (mask & hand).any()
     assert 80 <= mask.sum() <= 100
@@ -82,3 +86,65 @@ def test_motion_segmenter_prefers_the_component_the_hand_holds():
     depth[:, 30:110, 0:30] = depth[:, 50:70, 70:90] = 0.6
     mask = segmenter.segment(_stub_clip(None), depth)
     assert mask[60, 80] and not mask[60, 10] and not mask[20, 120]
+
+
+def test_a_lifted_object_leaves_a_vacated_footprint():
+    """Static camera, same texture in both frames (no flow): where frame k sees the table 10 cm behind the start
+    frame's object surface, the start pixels are vacated; nothing moves; a 2 mm depth change is not a footprint."""
+    height, width = 90, 120
+    gray = (255 * smooth_texture(np.random.default_rng(0), 128)[:height, :width, 0]).astype(np.uint8)
+    depth0 = np.full((height, width), 1.0, np.float32)
+    depth0[30:50, 40:70] = 0.9  # the object on the table
+    depth0[60:70, 10:30] = 0.998  # a sheet of paper, slid away: too thin to count
+    depth_k = np.full((height, width), 1.0, np.float32)
+    evidence = independent_motion(gray, gray, depth0, depth_k, Intrinsics(100.0, 100.0, 59.5, 44.5),
+                                  MotionSegmenterParams())
+    expected = np.zeros((height, width), bool)
+    expected[30:50, 40:70] = True
+    assert (evidence.vacated == expected).all()
+    assert not evidence.moving.any() and evidence.reliable.mean() > 0.9
+
+
+def test_the_footprint_decides_which_moving_region_is_the_object():
+    """Hand-adjacent moving regions: a flow halo around the arm 10x the footprint it touches gives way to the
+    footprint; a moving region about the footprint's size is joined with it; a footprint alone is the mask."""
+    height, width = 120, 160
+    hand = np.zeros((height, width), bool)
+    hand[20:100, 5:20] = True
+    depth = np.full((2, height, width), 0.6, np.float32)
+    segmenter = MotionSegmenter()
+
+    def segment(moving, vacated):
+        segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, vacated)
+        return segmenter.segment(_stub_clip(hand), depth)
+
+    halo, footprint = np.zeros((height, width), bool), np.zeros((height, width), bool)
+    halo[20:100, 20:60] = True  # 3200 px beside the hand
+    footprint[50:60, 25:35] = True  # 100 px inside it
+    # (the speckle opening rounds the rectangles' corners off)
+    mask = segment(halo, footprint)
+    assert not (mask & ~footprint).any() and _iou(mask, footprint) > 0.95
+    held = np.zeros((height, width), bool)
+    held[45:62, 20:36] = True  # 272 px: the object, flow covering it whole
+    mask = segment(held, footprint)
+    assert not (mask & ~held).any() and _iou(mask, held) > 0.95
+    elsewhere = np.zeros((height, width), bool)
+    elsewhere[10:20, 100:115] = True
+    mask = segment(np.zeros_like(halo), elsewhere)
+    assert not (mask & ~elsewhere).any() and _iou(mask, elsewhere) > 0.95
+
+
+def test_start_mask_segmenters_bridge_a_full_occlusion_with_predicted_masks():
+    """The plate hides the box completely over frames 5-7: every point tracked from the motion segmenter's start
+    mask is lost. Masks predicted from the fitted motion (the moved start surface where the depth agrees) let the
+    chain re-seed after the gap; the original's half-the-points rule drops the clip instead."""
+    toy = make_clip(num_frames=14, size=(180, 240), seed=0, occluded_frames=(5, 7))
+    config = ExtractConfig(segmenter="motion", camera_motion="slam")
+    extraction = extract(toy.clip, build_backends(config))
+    assert (extraction.tracked_points[5:8] == 0).all() and (extraction.tracked_points[8:] >= 100).all()
+    position = np.linalg.norm(extraction.positions - toy.start_positions, axis=1)
+    rotation = [rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, toy.start_rotations)]
+    assert position.max() <= 0.005 and np.max(rotation) <= 5.0, (np.round(position * 1000, 1), np.round(rotation, 1))
+    original = dataclasses.replace(config, pipeline=PipelineParams(chain_start_mask=False))
+    with pytest.raises(TooFewTrackedPointsError, match="frame 8 keeps 0 of"):
+        extract(toy.clip, build_backends(original))

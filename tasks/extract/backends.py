@@ -65,6 +65,11 @@ class PipelineParams:
     # object is possible for more than `max_gap_frames` consecutive frames (see pipeline._chained_fit); with a
     # start mask alone `min_kept_fraction` applies as in the original.
     reseed_fraction: float = 0.5
+    # Segmenters that give the start frame only (motion, grounded-sam) get the same chained fit over masks
+    # predicted from the fitted motion (pipeline._PredictedMasks; a pixel counts where frame t's depth agrees with
+    # the moved start surface within this tolerance + 2%); False: the original's `min_kept_fraction` rule instead.
+    chain_start_mask: bool = True
+    predicted_mask_tolerance_m: float = 0.01
     max_gap_frames: int = 6  # 0.4 s at the ingest's 15 fps: a hand closing over the object during the grasp
     mask_slack_px: int = 3  # a tracked point farther than this outside frame t's object mask has left the object
     min_background_points: int = 10

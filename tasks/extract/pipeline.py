@@ -173,9 +173,43 @@ class _PointSet:
     drifted: np.ndarray  # (N,)
 
 
-def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks: np.ndarray, object_uv: np.ndarray,
+class _PredictedMasks:
+    """Object masks of later frames for segmenters that give the start frame only: the start mask's surface moved
+    by the object motion fitted so far, projected into frame t, kept where frame t's depth agrees with it (within
+    `tolerance_m` + 2%) so that the hand closing over the object is not taken for it."""
+
+    def __init__(self, clip: ClipInput, depth: np.ndarray, start_mask: np.ndarray, start_from_camera: np.ndarray,
+                 tolerance_m: float):
+        region = cv2.erode(start_mask.astype(np.uint8), _disk(1)) > 0
+        v, u = np.nonzero(region if region.sum() >= 3 else start_mask)
+        z = depth[0][v, u].astype(np.float64)
+        known = np.isfinite(z) & (z > 0)
+        self.points = backproject(np.stack([u[known], v[known]], axis=1).astype(np.float64), z[known],
+                                  clip.intrinsics)
+        self.clip, self.depth, self.start_from_camera, self.tolerance_m = clip, depth, start_from_camera, tolerance_m
+        self.masks = {0: np.asarray(start_mask, dtype=bool)}
+
+    def set(self, t: int, motion: np.ndarray) -> None:
+        """Frame t's mask from its fitted object motion (start-camera coordinates)."""
+        camera = transform_points(np.linalg.inv(self.start_from_camera[t]) @ motion, self.points)
+        uv = np.round(project(camera, self.clip.intrinsics)).astype(int)
+        height, width = self.depth.shape[1:]
+        inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < width) & (uv[:, 1] < height) & (camera[:, 2] > 0)
+        uv, z = uv[inside], camera[inside, 2]
+        seen = self.depth[t][uv[:, 1], uv[:, 0]]
+        with np.errstate(invalid="ignore"):
+            agree = np.abs(seen - z) <= self.tolerance_m + 0.02 * z
+        mask = np.zeros((height, width), np.uint8)
+        mask[uv[agree, 1], uv[agree, 0]] = 1
+        self.masks[t] = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _disk(1)) > 0  # splatting leaves pinholes
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        return self.masks[t]
+
+
+def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, object_uv: np.ndarray,
                  object_tracks: Tracks, start_from_camera: np.ndarray, start_centroid: np.ndarray) -> _Chained:
-    """Occlusion-robust rigid fit when every frame has an object mask (oracle).
+    """Occlusion-robust rigid fit over per-frame object masks: the clip's own (oracle), or `_PredictedMasks`.
 
     Differences from the start-mask path (and from the original, which drops a clip as soon as one frame keeps
     under half of the start points): the object motion is a chain of rigid fits. A point set seeded at frame s is
@@ -192,13 +226,19 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks: 
 
     p = backends.config.pipeline
     num_frames, intrinsics = clip.num_frames, clip.intrinsics
-    slack = _disk(p.mask_slack_px)
-    grown = np.stack([cv2.dilate(m.astype(np.uint8), slack) > 0 for m in masks])
+    predicted = isinstance(masks, _PredictedMasks)
+    if not predicted:
+        slack = _disk(p.mask_slack_px)
+        grown = np.stack([cv2.dilate(m.astype(np.uint8), slack) > 0 for m in masks])
     track_seconds = 0.0
 
     def inside(t: int, uv: np.ndarray) -> np.ndarray:
-        iu = np.clip(np.round(uv[:, 0]).astype(int), 0, masks.shape[2] - 1)
-        iv = np.clip(np.round(uv[:, 1]).astype(int), 0, masks.shape[1] - 1)
+        """Whether points stay on frame t's object mask: known ahead only for the clip's own masks; predicted ones
+        follow the fit, whose RANSAC rejects the points that left the object."""
+        if predicted:
+            return np.ones(len(uv), dtype=bool)
+        iu = np.clip(np.round(uv[:, 0]).astype(int), 0, grown.shape[2] - 1)
+        iv = np.clip(np.round(uv[:, 1]).astype(int), 0, grown.shape[1] - 1)
         return grown[t, iv, iu]
 
     def point_set(start: int, uv0: np.ndarray, tracks: Tracks | None = None) -> _PointSet:
@@ -268,6 +308,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks: 
             continue
         fitted[t] = True
         last_good = t
+        if predicted:
+            masks.set(t, motion[t])
         if kept < max(p.min_object_points, p.reseed_fraction * seeded_count) and t < num_frames - 1:
             uv = object_points(masks[t], depth[t], p)
             if len(uv) >= p.min_object_points:
@@ -327,7 +369,7 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         needed = max(p.min_object_points, int(np.ceil(p.min_kept_fraction * len(object_uv))))
         worst = int(np.argmin(usable.sum(axis=1)))
         per_frame_masks = _per_frame_masks(clip, backends)
-        if per_frame_masks is None and usable[worst].sum() < needed:
+        if per_frame_masks is None and not p.chain_start_mask and usable[worst].sum() < needed:
             raise TooFewTrackedPointsError(f"clip {clip.clip_id}: frame {worst} keeps {int(usable[worst].sum())} of "
                                            f"{len(object_uv)} object points, fewer than {needed}")
         background_kept = background_tracks.visible.sum(axis=1)
@@ -346,8 +388,10 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         start_centroid = surface_centroid(mask, depth[0], clip)
         if start_centroid is None:
             start_centroid = start_points.mean(axis=0)
-        if per_frame_masks is not None:
-            chained = _chained_fit(clip, backends, depth, per_frame_masks, object_uv, object_tracks,
+        if per_frame_masks is not None or p.chain_start_mask:
+            masks = per_frame_masks if per_frame_masks is not None else _PredictedMasks(
+                clip, depth, mask, motion.start_from_camera, p.predicted_mask_tolerance_m)
+            chained = _chained_fit(clip, backends, depth, masks, object_uv, object_tracks,
                                    motion.start_from_camera, start_centroid)
             timings["track"] += chained.track_seconds
             timings["rotate"] = timings.get("rotate", 0.0) - chained.track_seconds

@@ -51,16 +51,34 @@ class MotionSegmenterParams:
     # one d metres deeper than the nearest candidate is divided by 1 + (d / depth_scale_m)^2 (0: off).
     border_discount: float = 0.1
     depth_scale_m: float = 0.3
+    # A start-frame pixel is vacated when, in frame k, the camera-predicted spot shows a surface farther than it was
+    # by more than max(vacated_m, vacated_fraction x depth): the object left its footprint (the table shows). Flow
+    # errors and halos around the moving arm leave the depth as it was, so vacated pixels are the object's. Counted
+    # when it holds in `vacated_min_pairs` of the compared frames; components under `min_vacated_px` are noise.
+    vacated_m: float = 0.004
+    vacated_fraction: float = 0.01
+    vacated_min_pairs: int = 2
+    min_vacated_px: int = 8
+    max_moving_per_vacated: float = 4.0  # a moving component this many times its footprint is not the object alone
+
+
+@dataclass(frozen=True)
+class MotionEvidence:
+    """Per start-frame pixel, over one or more frame pairs."""
+
+    moving: np.ndarray  # (H, W) bool: flow the camera's motion does not explain
+    reliable: np.ndarray  # (H, W) bool (one pair), or (H, W) count of pairs with reliable flow (merged)
+    vacated: np.ndarray  # (H, W) bool (one pair), or count of pairs where the pixel was vacated (merged)
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
-                       intrinsics: Intrinsics, params: MotionSegmenterParams) -> tuple[np.ndarray, np.ndarray]:
-    """Per start-frame pixel, (moving, reliable) boolean maps for one frame pair.
+                       intrinsics: Intrinsics, params: MotionSegmenterParams) -> MotionEvidence:
+    """Moving, reliable and vacated maps of the start frame for one frame pair.
 
     Dense flow 0 -> k is checked forward-backward (occluded pixels fail). The camera-induced motion is the rigid
     3D motion that explains most reliable flow: lift pixel p with its depth to X and its flow target with frame k's
     depth to X', RANSAC-fit X' = R X + t. A pixel moves independently when its flow target misses the projection of
-    R X + t by more than `residual_px`."""
+    R X + t by more than `residual_px`; it is vacated when frame k's depth at that projection lies behind R X + t."""
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     forward = dis.calc(gray0, gray_k, None)
     backward = dis.calc(gray_k, gray0, None)
@@ -69,9 +87,9 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
     target_u, target_v = u + forward[..., 0], v + forward[..., 1]
     backward_at_target = cv2.remap(backward, target_u, target_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                    borderValue=(np.nan, np.nan))
+    known0 = np.isfinite(depth0) & (depth0 > 0)
     with np.errstate(invalid="ignore"):
-        reliable = (np.linalg.norm(forward + backward_at_target, axis=2) < params.forward_backward_px) & (
-            np.isfinite(depth0) & (depth0 > 0))
+        reliable = (np.linalg.norm(forward + backward_at_target, axis=2) < params.forward_backward_px) & known0
 
     uv0 = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
     uv_k = np.stack([target_u.ravel(), target_v.ravel()], axis=1).astype(np.float64)
@@ -82,12 +100,23 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
     z_k = sample_depth(depth_k, uv_k[fit])
     fit, z_k = fit[np.isfinite(z_k)], z_k[np.isfinite(z_k)]
     if len(fit) < 6:
-        return np.zeros_like(reliable), np.zeros_like(reliable)
+        nothing = np.zeros_like(reliable)
+        return MotionEvidence(nothing, nothing, nothing)
     camera = robust_kabsch(backproject(uv0[fit], z0[fit], intrinsics), backproject(uv_k[fit], z_k, intrinsics),
                            params.rigid_inlier_m)
-    predicted = project(camera.apply(backproject(uv0, z0, intrinsics)), intrinsics)
+    z_all = np.where(known0, depth0, 1.0).reshape(-1).astype(np.float64)
+    expected = camera.apply(backproject(uv0, z_all, intrinsics))
+    predicted = project(expected, intrinsics)
     residual = np.linalg.norm(uv_k - predicted, axis=1).reshape(height, width)
-    return reliable & (residual > params.residual_px), reliable
+    # The nearest surface around the predicted spot, so that a pixel-off prediction at a depth edge (the table's
+    # rim, an object's silhouette) does not read as vacated; unknown depth stays unknown.
+    known_k = np.isfinite(depth_k) & (depth_k > 0)
+    nearest = cv2.erode(np.where(known_k, depth_k, np.inf).astype(np.float32), np.ones((5, 5), np.uint8))
+    seen = np.where(np.isfinite(sample_depth(depth_k, predicted, np.inf)),
+                    sample_depth(np.where(np.isfinite(nearest), nearest, 0.0), predicted, np.inf), np.nan)
+    with np.errstate(invalid="ignore"):
+        behind = (seen - expected[:, 2]) > np.maximum(params.vacated_m, params.vacated_fraction * expected[:, 2])
+    return MotionEvidence(reliable & (residual > params.residual_px), reliable, behind.reshape(height, width) & known0)
 
 
 class MotionSegmenter:
@@ -99,18 +128,19 @@ class MotionSegmenter:
     def __init__(self, params: MotionSegmenterParams = MotionSegmenterParams()):
         self.params = params
 
-    def moving_pixels(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
-        """(H, W) bool: start-frame pixels that move independently in at least half of the pairs where their
-        flow is reliable."""
+    def evidence(self, clip: ClipInput, depth: np.ndarray) -> MotionEvidence:
+        """Over the compared frames: `moving`, start-frame pixels that move independently in at least half of the
+        pairs where their flow is reliable; `vacated`, those vacated in at least `vacated_min_pairs` pairs."""
         p = self.params
         gray = [cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in clip.frames]
-        votes = np.zeros(gray[0].shape)
-        reliable_pairs = np.zeros(gray[0].shape)
+        votes, reliable_pairs, vacated_pairs = (np.zeros(gray[0].shape) for _ in range(3))
         for k in sorted({max(1, round(f * (clip.num_frames - 1))) for f in p.pair_fractions}):
-            moving, reliable = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p)
-            votes += moving
-            reliable_pairs += reliable
-        return (votes > 0) & (votes >= 0.5 * reliable_pairs)
+            pair = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p)
+            votes += pair.moving
+            reliable_pairs += pair.reliable
+            vacated_pairs += pair.vacated
+        return MotionEvidence((votes > 0) & (votes >= 0.5 * reliable_pairs), reliable_pairs,
+                              vacated_pairs >= p.vacated_min_pairs)
 
     def segment(self, clip: ClipInput, depth: np.ndarray) -> np.ndarray:
         """The moving component most likely the manipulated object: with hand masks, the hand's pixels are excluded
@@ -118,26 +148,54 @@ class MotionSegmenter:
         when none touches the hand), the biggest region near the image centre, discounted at the image border and
         by its depth behind the nearest candidate."""
         p = self.params
-        moving = self.moving_pixels(clip, depth).astype(np.uint8)
+        evidence = self.evidence(clip, depth)
         hand = None
         if clip.hand_masks is not None and np.any(clip.hand_masks[0]):
             hand = np.asarray(clip.hand_masks[0], dtype=bool)
+        moving = self._cleaned(evidence.moving, hand, p.opening_px)
+        vacated = self._cleaned(evidence.vacated, hand, 1, close=False)  # footprints of small objects are small
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(vacated, connectivity=8)
+        vacated = np.isin(labels, [k for k in range(1, count) if stats[k, cv2.CC_STAT_AREA] >= p.min_vacated_px])
+        mask = self._moving_component(moving, hand, depth[0])
+        if vacated.any():
+            # The footprint the object left is the surest evidence: the moving component when it overlaps it (flow
+            # covers the whole object), joined by the footprint; else the biggest footprint alone.
+            count, labels, stats, _ = cv2.connectedComponentsWithStats(vacated.astype(np.uint8), connectivity=8)
+            touching = np.unique(labels[mask & vacated])
+            footprint = np.isin(labels, touching)
+            if len(touching) and mask.sum() <= p.max_moving_per_vacated * footprint.sum():
+                return mask | footprint
+            if len(touching):
+                return footprint  # the moving component is mostly something else (the arm, a flow halo)
+            return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        return mask
+
+    def _cleaned(self, pixels: np.ndarray, hand: np.ndarray | None, radius_px: int, close: bool = True) -> np.ndarray:
+        """Hand pixels removed, speckle opened away (and small holes closed), (H, W) uint8."""
+        p = self.params
+        out = pixels.astype(np.uint8)
         if hand is not None and p.exclude_hands:
-            moving[hand] = 0
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.opening_px + 1, 2 * p.opening_px + 1))
-        moving = cv2.morphologyEx(cv2.morphologyEx(moving, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
+            out[hand] = 0
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+        out = cv2.morphologyEx(out, cv2.MORPH_OPEN, kernel)
+        if close:
+            out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, kernel)
         if hand is not None and p.exclude_hands:
-            moving[hand] = 0  # the closing may bridge over the hand
+            out[hand] = 0  # the closing may bridge over the hand
+        return out
+
+    def _moving_component(self, moving: np.ndarray, hand: np.ndarray | None, depth0: np.ndarray) -> np.ndarray:
+        p = self.params
         count, labels, stats, centroids = cv2.connectedComponentsWithStats(moving, connectivity=8)
         if hand is not None and p.hand_contact_px > 0:
-            best = self._hand_adjacent(labels, count, stats, hand, depth[0])
+            best = self._hand_adjacent(labels, count, stats, hand, depth0)
             if best:
                 return labels == best
         height, width = moving.shape
         centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
         eligible = [label for label in range(1, count)
                     if stats[label, cv2.CC_STAT_AREA] >= p.min_area_fraction * height * width]
-        z0 = np.where(np.isfinite(depth[0]) & (depth[0] > 0), depth[0], np.nan)
+        z0 = np.where(np.isfinite(depth0) & (depth0 > 0), depth0, np.nan)
         median_z = {}
         if p.depth_scale_m > 0:
             for label in eligible:

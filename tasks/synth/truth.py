@@ -16,10 +16,14 @@ Usage:
     truth = VideoTruth.from_tables(frames_rows, object_poses_rows)      # rows of one video
     gt = truth.reexpress("knife", frame_indices)                         # frame_indices[0] is the start frame
     errors = trajectory_errors(gt, positions, quaternions_xyzw)
+
+    corpus = CorpusTruth(corpus_dir, "hdepic")                           # joined to lake rows by clip_id
+    gt = corpus.reexpress(trajectory_row)                                # at the row's own timestamps
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -107,3 +111,42 @@ def camera_errors(gt: Reexpressed, start_from_camera) -> dict[str, np.ndarray]:
     """Per-frame camera-motion removal errors: translation (m) and rotation (deg) of est^-1 gt."""
     delta = np.linalg.inv(np.asarray(start_from_camera, dtype=np.float64)) @ gt.start_from_camera
     return {"translation_m": np.linalg.norm(delta[:, :3, 3], axis=1), "rotation_deg": geodesic_deg(delta[:, :3, :3])}
+
+
+class CorpusTruth:
+    """The ground truth of one dataset of a synthetic corpus (`<corpus>/ground_truth/<dataset>/`), joined to lake
+    rows by clip_id: the GT action of a clip, and the GT re-expressed for a `trajectories` row at its own start
+    frame and timestamps."""
+
+    def __init__(self, corpus: str | Path, dataset: str):
+        import pyarrow.parquet as pq
+
+        directory = Path(corpus) / "ground_truth" / dataset
+        self.actions = {r["clip_id"]: r for r in pq.read_table(directory / "actions.parquet").to_pylist()}
+        self.videos = {r["video_id"]: r for r in pq.read_table(directory / "videos.parquet").to_pylist()}
+        self._directory = directory
+        self._truths: dict[str, VideoTruth] = {}
+
+    def is_clean(self, clip_id: str) -> bool:
+        """A GT action with no injected failure (DESIGN.md: the accuracy figures are over clean actions)."""
+        action = self.actions.get(clip_id)
+        return action is not None and not action["failures"]
+
+    def _video(self, video_id: str) -> VideoTruth:
+        if video_id not in self._truths:
+            import pyarrow.compute as pc
+            import pyarrow.parquet as pq
+
+            def rows(table: str) -> list[dict]:
+                data = pq.read_table(self._directory / f"{table}.parquet")
+                return data.filter(pc.equal(data["video_id"], video_id)).to_pylist()
+
+            self._truths[video_id] = VideoTruth.from_tables(rows("frames"), rows("object_poses"))
+        return self._truths[video_id]
+
+    def reexpress(self, row: dict) -> Reexpressed:
+        """GT for a `trajectories` row (status 'ok'): its timestamps are seconds from the video's first frame."""
+        action = self.actions[row["clip_id"]]
+        fps = self.videos[action["video_id"]]["fps"]
+        indices = np.rint(np.asarray(row["timestamps"]) * fps).astype(int)
+        return self._video(action["video_id"]).reexpress(action["object"], indices)
