@@ -110,3 +110,32 @@ def test_object_hidden_for_a_few_frames_is_bridged_by_reseeding_from_the_masks()
     strict = dataclasses.replace(ExtractConfig(), pipeline=dataclasses.replace(PipelineParams(), max_gap_frames=2))
     with pytest.raises(TooFewTrackedPointsError, match="frames 5-7: too few object points for a rigid fit"):
         extract(toy.clip, build_backends(strict))
+
+
+def test_background_tracks_lost_in_a_head_turn_are_reseeded():
+    """The tracker loses every background point from frame 5 on (as when the head turns away): a new set sampled on
+    frame 5's static background carries the camera motion and the background track on, instead of failing."""
+    toy = make_clip(num_frames=12, size=(180, 240), seed=1)
+    backends = build_backends(ExtractConfig(camera_motion="colored-icp"))
+    real = backends.tracker.track
+    calls = []
+
+    def losing(frames, points):
+        tracks = real(frames, points)
+        if not calls:  # the first call tracks object and background points together from the start frame
+            object_count = len(points) - int(np.sum(~toy.clip.masks[0][points[:, 1].astype(int),
+                                                                        points[:, 0].astype(int)]))
+            tracks.visible[5:, object_count:] = False
+        calls.append(len(frames))
+        return tracks
+
+    backends.tracker.track = losing
+    extraction = extract(toy.clip, backends)
+    assert 12 - 4 in calls  # one re-seeded set, tracked from frame 4 (the last one still seen) to the end
+    truth = np.linalg.inv(toy.clip.world_from_camera[0]) @ toy.clip.world_from_camera
+    camera_error = np.linalg.norm(extraction.start_from_camera[:, :3, 3] - truth[:, :3, 3], axis=1)
+    assert camera_error.max() <= 0.003, np.round(camera_error * 1000, 2)
+    position, _ = _errors(extraction, toy)
+    assert np.median(position) <= 0.005
+    # the background track keeps following the camera's image motion through the re-seeding
+    assert np.abs(np.diff(extraction.background_track_2d[4:7], axis=0)).sum() > 0

@@ -160,10 +160,18 @@ class ColoredICPCameraMotion:
         for t in range(1, num_frames):
             reference = t - 1 if p.reference == "previous" else 0
             guess = initial_guess(tracks, depth, clip.intrinsics, reference, t, p.init_inlier_m)
-            if guess is None:  # no usable tracks: start from the previous motion (frame 0) or from rest
-                init = np.eye(4) if p.reference == "previous" else start_from_camera[t - 1]
-            else:
+            # The tracked pairs live in frame `reference` (anchor: identity) or, when no track links frame t to
+            # the start any more (re-seeded after a head turn), in frame t - 1, chained to the start through its
+            # motion; `anchor` maps a reference_from_camera candidate to the pairs' frame.
+            anchor = np.eye(4)
+            if guess is not None:
                 init = guess[0]
+            elif p.reference == "start" and (guess := initial_guess(tracks, depth, clip.intrinsics, t - 1, t,
+                                                                    p.init_inlier_m)) is not None:
+                anchor = np.linalg.inv(start_from_camera[t - 1])
+                init = start_from_camera[t - 1] @ guess[0]
+            else:  # no usable tracks: start from the previous motion (frame 0) or from rest
+                init = np.eye(4) if p.reference == "previous" else start_from_camera[t - 1]
             try:
                 reference_from_camera, fitness[t], rmse[t] = colored_icp(clouds[t], clouds[reference], init, p)
             except RegistrationError as exc:
@@ -171,8 +179,8 @@ class ColoredICPCameraMotion:
                     raise RegistrationError(f"clip {clip.clip_id}: frame {t} to frame {reference}: {exc}") from exc
                 reference_from_camera, fitness[t] = init, np.nan
             if guess is not None:
-                icp_residual = _residual(reference_from_camera, guess[1], guess[2])
-                guess_residual = _residual(init, guess[1], guess[2])
+                icp_residual = _residual(anchor @ reference_from_camera, guess[1], guess[2])
+                guess_residual = _residual(anchor @ init, guess[1], guess[2])
                 if icp_residual > guess_residual + p.accept_slack_m:
                     reference_from_camera = init
                 rmse[t] = min(icp_residual, guess_residual + p.accept_slack_m)

@@ -82,7 +82,7 @@ def mean_track(tracks: Tracks) -> np.ndarray:
     both of each pair of frames: a plain per-frame mean jumps whenever a point is lost, which BGTS would read as
     motion. Equals the plain mean when no point is lost."""
     track = np.zeros((len(tracks.uv), 2))
-    track[0] = tracks.uv[0].mean(axis=0)
+    track[0] = tracks.uv[0, tracks.visible[0]].mean(axis=0)
     for t in range(1, len(tracks.uv)):
         both = tracks.visible[t] & tracks.visible[t - 1]
         step = (tracks.uv[t, both] - tracks.uv[t - 1, both]).mean(axis=0) if both.any() else np.zeros(2)
@@ -110,6 +110,31 @@ def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks:
             occupied |= object_masks[t].astype(np.uint8)
         regions[t] &= cv2.dilate(occupied, kernel) == 0
     return regions
+
+
+def reseeded(tracks: Tracks, clip: ClipInput, backends: Backends, depth: np.ndarray, static: np.ndarray) -> Tracks:
+    """Background tracks that survive a head turn: when fewer than `reseed_fraction` of the last seeded set (or
+    under twice `min_background_points`) remain at frame t + 1, a new set sampled on frame t's static region is
+    tracked from t on, so that frames t and t + 1 share it. Columns of a later set are invisible before their seed
+    frame: the pairs a camera-motion backend or `mean_track` compares are always two sightings of one point."""
+    p = backends.config.pipeline
+    uv, visible = [tracks.uv], [tracks.visible]
+    seeded = tracks.visible.shape[1]
+    for t in range(1, clip.num_frames - 1):
+        alive = sum(int(v[t + 1].sum()) for v in visible)
+        if alive >= max(2 * p.min_background_points, p.reseed_fraction * seeded):
+            continue
+        fresh = grid_points(static[t], p.max_background_points)
+        fresh = fresh[np.isfinite(sample_depth(depth[t], fresh))]
+        if len(fresh) <= alive:
+            continue
+        later = backends.tracker.track(clip.frames[t:], fresh)
+        if later.visible[1].mean() < p.reseed_fraction:
+            continue  # frame t + 1 itself is untrackable (blur, a washed-out view): re-seeding cannot help
+        uv.append(np.concatenate([np.zeros((t, len(fresh), 2)), later.uv]))
+        visible.append(np.concatenate([np.zeros((t, len(fresh)), dtype=bool), later.visible]))
+        seeded = len(fresh)
+    return Tracks(np.concatenate(uv, axis=1), np.concatenate(visible, axis=1))
 
 
 def surface_centroid(mask: np.ndarray, depth: np.ndarray, clip: ClipInput) -> np.ndarray | None:
@@ -372,6 +397,9 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         if per_frame_masks is None and not p.chain_start_mask and usable[worst].sum() < needed:
             raise TooFewTrackedPointsError(f"clip {clip.clip_id}: frame {worst} keeps {int(usable[worst].sum())} of "
                                            f"{len(object_uv)} object points, fewer than {needed}")
+        static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks,
+                                    per_frame_masks)
+        background_tracks = reseeded(background_tracks, clip, backends, depth, static)
         background_kept = background_tracks.visible.sum(axis=1)
         if background_kept.min() < p.min_background_points:
             worst = int(np.argmin(background_kept))
@@ -379,8 +407,6 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
                                            f"background points, fewer than {p.min_background_points}")
 
     with _timed(timings, "register"):
-        static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks,
-                                    per_frame_masks)
         motion = backends.camera_motion.estimate(clip, depth, static, background_tracks)
 
     with _timed(timings, "rotate"):

@@ -11,7 +11,7 @@ import numpy as np
 @dataclass(frozen=True)
 class Tracks:
     uv: np.ndarray  # (T, N, 2) float64 pixel positions; meaningless where not visible
-    visible: np.ndarray  # (T, N) bool; visible[0] is all True
+    visible: np.ndarray  # (T, N) bool; a tracker's output is visible at frame 0, a re-seeded set from its seed on
 
     def select(self, columns) -> "Tracks":
         return Tracks(self.uv[:, columns], self.visible[:, columns])
