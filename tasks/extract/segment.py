@@ -31,6 +31,7 @@ class MotionSegmenterParams:
     pair_fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
     residual_px: float = 2.0  # flow farther than this from the camera-induced flow is independent motion
     forward_backward_px: float = 1.0  # flow that does not return within this is unreliable (occlusions)
+    min_reliable_fraction: float = 0.1  # a pair with less reliable flow (of pixels with depth) is skipped
     rigid_inlier_m: float = 0.015  # RANSAC inlier distance of the camera-induced (background) 3D motion
     fit_stride_px: int = 4  # pixels sampled for the rigid fit
     opening_px: int = 2  # removes speckle before picking a component
@@ -129,13 +130,17 @@ class MotionSegmenter:
         self.params = params
 
     def evidence(self, clip: ClipInput, depth: np.ndarray) -> MotionEvidence:
-        """Over the compared frames: `moving`, start-frame pixels that move independently in at least half of the
-        pairs where their flow is reliable; `vacated`, those vacated in at least `vacated_min_pairs` pairs."""
+        """Over the compared frames (those with enough reliable flow): `moving`, start-frame pixels that move
+        independently in at least half of the pairs where their flow is reliable; `vacated`, those vacated in at
+        least `vacated_min_pairs` pairs."""
         p = self.params
         gray = [cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in clip.frames]
         votes, reliable_pairs, vacated_pairs = (np.zeros(gray[0].shape) for _ in range(3))
+        known = np.isfinite(depth[0]) & (depth[0] > 0)
         for k in sorted({max(1, round(f * (clip.num_frames - 1))) for f in p.pair_fractions}):
             pair = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p)
+            if pair.reliable.sum() < p.min_reliable_fraction * known.sum():
+                continue  # too little flow survives the check to fit the camera: the pair would mislead
             votes += pair.moving
             reliable_pairs += pair.reliable
             vacated_pairs += pair.vacated
