@@ -148,3 +148,23 @@ def test_start_mask_segmenters_bridge_a_full_occlusion_with_predicted_masks():
     original = dataclasses.replace(config, pipeline=PipelineParams(chain_start_mask=False))
     with pytest.raises(TooFewTrackedPointsError, match="frame 8 keeps 0 of"):
         extract(toy.clip, build_backends(original))
+
+
+def test_pairs_without_reliable_flow_give_no_evidence():
+    """Frames that share nothing with the start frame (here noise: a whip pan, a washed-out view) leave too little
+    flow passing the forward-backward check to fit the camera; such pairs are skipped, not read as motion."""
+    from tasks.extract.clip import ClipInput
+
+    height, width = 90, 120
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 255, size=(3, height, width, 3), dtype=np.uint8)
+    frames[0] = (255 * smooth_texture(rng, 128)[:height, :width]).astype(np.uint8)
+    depth = np.full((3, height, width), 1.0, np.float32)
+    depth[1:, 30:50, 40:70] = 1.2  # would read as a footprint if the pair counted
+    clip = ClipInput(clip_id="noise", object_name="cup", frames=frames, timestamps=np.array([0.0, 0.1, 0.2]),
+                     intrinsics=Intrinsics(100.0, 100.0, 59.5, 44.5), depth=depth)
+    # 6% and 16% of the noise pixels pass the check by chance; real footage: under 3% on a bad pair, 25-90% else
+    guarded = MotionSegmenter(MotionSegmenterParams(min_reliable_fraction=0.2)).evidence(clip, depth)
+    assert not guarded.moving.any() and not guarded.vacated.any()
+    unguarded = MotionSegmenter(MotionSegmenterParams(min_reliable_fraction=0.0)).evidence(clip, depth)
+    assert unguarded.moving.any() and unguarded.vacated.any()
