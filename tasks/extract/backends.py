@@ -71,7 +71,11 @@ class PipelineParams:
     chain_start_mask: bool = True
     predicted_mask_tolerance_m: float = 0.01
     max_gap_frames: int = 6  # 0.4 s at the ingest's 15 fps: a hand closing over the object during the grasp
-    mask_slack_px: int = 3  # a tracked point farther than this outside frame t's object mask has left the object
+    # A tracked point farther than this outside frame t's object mask has left the object (onto the hand, the
+    # table behind a silhouette). Per-frame masks are exact here, and any slack lets points near the silhouette
+    # that slide with the background or the hand into the fit: 3 px -> 0 px took the 512 px corpus's rotation
+    # median from 4.8 to 3.2 degrees (bench/extract_accuracy.py).
+    mask_slack_px: int = 0
     min_background_points: int = 10
     rotation_inlier_m: float = 0.01  # RANSAC inlier distance of the rigid object fit
     min_inlier_fraction: float = 0.3  # of the points still used; RANSAC consensus of 30% within 1 cm is rigid
