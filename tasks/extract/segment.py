@@ -94,7 +94,7 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
 
     uv0 = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
     uv_k = np.stack([target_u.ravel(), target_v.ravel()], axis=1).astype(np.float64)
-    z0 = np.where(reliable, depth0, 1.0).reshape(-1).astype(np.float64)
+    z0 = np.where(known0, depth0, 1.0).reshape(-1).astype(np.float64)  # placeholder depth, masked out below
     grid = np.zeros_like(reliable)
     grid[::params.fit_stride_px, ::params.fit_stride_px] = True
     fit = np.nonzero((reliable & grid).ravel())[0]
@@ -105,8 +105,7 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
         return MotionEvidence(nothing, nothing, nothing)
     camera = robust_kabsch(backproject(uv0[fit], z0[fit], intrinsics), backproject(uv_k[fit], z_k, intrinsics),
                            params.rigid_inlier_m)
-    z_all = np.where(known0, depth0, 1.0).reshape(-1).astype(np.float64)
-    expected = camera.apply(backproject(uv0, z_all, intrinsics))
+    expected = camera.apply(backproject(uv0, z0, intrinsics))
     predicted = project(expected, intrinsics)
     residual = np.linalg.norm(uv_k - predicted, axis=1).reshape(height, width)
     # The nearest surface around the predicted spot, so that a pixel-off prediction at a depth edge (the table's
@@ -160,20 +159,20 @@ class MotionSegmenter:
         moving = self._cleaned(evidence.moving, hand, p.opening_px)
         vacated = self._cleaned(evidence.vacated, hand, 1, close=False)  # footprints of small objects are small
         count, labels, stats, _ = cv2.connectedComponentsWithStats(vacated, connectivity=8)
-        vacated = np.isin(labels, [k for k in range(1, count) if stats[k, cv2.CC_STAT_AREA] >= p.min_vacated_px])
+        areas = stats[:, cv2.CC_STAT_AREA]
+        footprints = [k for k in range(1, count) if areas[k] >= p.min_vacated_px]
         mask = self._moving_component(moving, hand, depth[0])
-        if vacated.any():
-            # The footprint the object left is the surest evidence: the moving component when it overlaps it (flow
-            # covers the whole object), joined by the footprint; else the biggest footprint alone.
-            count, labels, stats, _ = cv2.connectedComponentsWithStats(vacated.astype(np.uint8), connectivity=8)
-            touching = np.unique(labels[mask & vacated])
-            footprint = np.isin(labels, touching)
-            if len(touching) and mask.sum() <= p.max_moving_per_vacated * footprint.sum():
-                return mask | footprint
-            if len(touching):
-                return footprint  # the moving component is mostly something else (the arm, a flow halo)
-            return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        return mask
+        if not footprints:
+            return mask
+        # The footprint the object left is the surest evidence: the moving component when it overlaps it (flow
+        # covers the whole object), joined by the footprint; else the biggest footprint alone.
+        touching = np.intersect1d(np.unique(labels[mask]), footprints)
+        footprint = np.isin(labels, touching)
+        if len(touching) and mask.sum() <= p.max_moving_per_vacated * footprint.sum():
+            return mask | footprint
+        if len(touching):
+            return footprint  # the moving component is mostly something else (the arm, a flow halo)
+        return labels == max(footprints, key=lambda k: areas[k])
 
     def _cleaned(self, pixels: np.ndarray, hand: np.ndarray | None, radius_px: int, close: bool = True) -> np.ndarray:
         """Hand pixels removed, speckle opened away (and small holes closed), (H, W) uint8."""

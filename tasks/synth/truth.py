@@ -134,12 +134,11 @@ class CorpusTruth:
 
     def _video(self, video_id: str) -> VideoTruth:
         if video_id not in self._truths:
-            import pyarrow.compute as pc
             import pyarrow.parquet as pq
 
             def rows(table: str) -> list[dict]:
-                data = pq.read_table(self._directory / f"{table}.parquet")
-                return data.filter(pc.equal(data["video_id"], video_id)).to_pylist()
+                return pq.read_table(self._directory / f"{table}.parquet",
+                                     filters=[("video_id", "==", video_id)]).to_pylist()
 
             self._truths[video_id] = VideoTruth.from_tables(rows("frames"), rows("object_poses"))
         return self._truths[video_id]
