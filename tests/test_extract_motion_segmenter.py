@@ -71,7 +71,7 @@ def test_motion_segmenter_prefers_the_component_the_hand_holds():
     depth[:, 20:100, 5:20] = 0.6  # the hand
     depth[:, 90:100, 20:30] = 0.65  # the held object
     segmenter = MotionSegmenter()
-    segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, np.zeros_like(moving))
+    segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, np.zeros_like(moving), np.zeros_like(moving))
     mask = segmenter.segment(_stub_clip(hand), depth)
     assert mask[95, 25] and not mask[60, 80] and not mask[15, 15] and not (mask & hand).any()
     assert 80 <= mask.sum() <= 100
@@ -115,7 +115,7 @@ def test_the_footprint_decides_which_moving_region_is_the_object():
     segmenter = MotionSegmenter()
 
     def segment(moving, vacated):
-        segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, vacated)
+        segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, vacated, np.zeros_like(moving))
         return segmenter.segment(_stub_clip(hand), depth)
 
     halo, footprint = np.zeros((height, width), bool), np.zeros((height, width), bool)
@@ -168,3 +168,63 @@ def test_pairs_without_reliable_flow_give_no_evidence():
     assert not guarded.moving.any() and not guarded.vacated.any()
     unguarded = MotionSegmenter(MotionSegmenterParams(min_reliable_fraction=0.0)).evidence(clip, depth)
     assert unguarded.moving.any() and unguarded.vacated.any()
+
+
+def test_completion_grows_a_partial_region_to_the_whole_object_and_drops_static_pixels(moving_object_clip):
+    """A region covering a quarter of the box plus a patch of the static table beside it (a flow halo) grows over
+    most of the box, which the box's own rigid motion explains, and loses the table, which is static. The pairs
+    are early ones: by the later frames the box has turned 35 degrees and its faces are hidden or re-lit."""
+    clip = moving_object_clip.clip
+    truth = clip.masks[0]
+    ys, xs = np.nonzero(truth)
+    quarter = truth & (ys.min() + (ys.max() - ys.min()) // 2 >= np.arange(truth.shape[0])[:, None]) \
+        & (xs.min() + (xs.max() - xs.min()) // 2 >= np.arange(truth.shape[1])[None, :])
+    halo = np.zeros_like(truth)
+    halo[max(0, ys.min() - 12):ys.min(), xs.min():xs.min() + 20] = True
+    halo &= ~truth
+    region = quarter | halo
+    segmenter = MotionSegmenter(MotionSegmenterParams(pair_fractions=(0.15, 0.3, 0.45)))
+    evidence = segmenter.evidence(clip, clip.depth)
+    assert (evidence.static & halo).sum() > 0.8 * halo.sum()  # the camera's motion explains the table
+    completed = segmenter.completed(region, evidence, clip, clip.depth, None)
+    assert _iou(region, truth) < 0.3
+    assert _iou(completed, truth) > 0.7 and (completed & truth).sum() > 0.97 * completed.sum()
+    assert (completed & halo).sum() < 0.1 * halo.sum()
+
+
+def test_static_components_lose_the_choice():
+    """Of two hand-adjacent moving regions, the bigger one whose pixels the camera's motion explains (a halo) loses
+    to the smaller one that is not static."""
+    height, width = 120, 160
+    hand = np.zeros((height, width), bool)
+    hand[20:100, 5:20] = True
+    moving, static = np.zeros((height, width), bool), np.zeros((height, width), bool)
+    moving[20:60, 20:60] = static[20:60, 20:60] = True  # 1600 px halo
+    moving[70:85, 20:35] = True  # 225 px object
+    segmenter = MotionSegmenter()
+    mask = segmenter.chosen(MotionEvidence(moving, moving, np.zeros_like(moving), static), hand,
+                            np.full((height, width), 0.6, np.float32))
+    assert mask[77, 27] and not mask[40, 40]
+    mask = segmenter.chosen(MotionEvidence(moving, moving, np.zeros_like(moving), np.zeros_like(moving)), hand,
+                            np.full((height, width), 0.6, np.float32))
+    assert mask[40, 40] and not mask[77, 27]  # without the static evidence the halo wins by size
+
+
+def test_a_motion_explains_a_pixel_by_its_patch_not_its_grey_level():
+    """At the right depth, the same surface re-lit (grey x 0.8 + 10) is explained; another spot of the same table
+    texture (a slide or a put-down maps the table onto itself) is not, though single grey levels often agree;
+    a flat patch is never explained."""
+    from tasks.extract.segment import _Seen
+
+    texture = (100 + 80 * smooth_texture(np.random.default_rng(3), 128)[:60, :80, 0]).astype(np.float32)  # cork
+    elsewhere = np.roll(texture, (17, 23), axis=(0, 1))
+    depth = np.full(texture.size, 0.8)
+
+    def explained(grey0, grey_seen):
+        seen = _Seen(z=depth, uv=np.zeros((texture.size, 2)), depth=depth, grey=grey_seen.ravel())
+        return MotionSegmenter()._explains(seen, grey0)[4:-4, 4:-4]
+
+    assert explained(texture, 0.8 * texture + 10).mean() > 0.85  # the rest: patches flatter than min_texture_grey
+    assert (np.abs(elsewhere - texture) < 20).mean() > 0.5  # a grey-level test would often pass
+    assert explained(texture, elsewhere).mean() < 0.2
+    assert not explained(np.full_like(texture, 128), np.full_like(texture, 128)).any()
