@@ -6,6 +6,7 @@ import pytest
 
 from egolake.lake import Lake
 from tasks.adapters import list_candidates
+from tasks.extract.backends import ExtractConfig
 from tasks.ingest.extract import IngestConfig, extract_unit
 from tasks.ingest.plan import plan_units
 from tasks.synth import FailureRates, generate
@@ -15,19 +16,35 @@ DATASET = "nymeria"
 
 
 @pytest.fixture(scope="module")
-def extracted(tmp_path_factory):
-    """Three clean actions (seed 5: a book, a bottle, scissors) at 640 px, extracted with the default offline
-    configuration (oracle masks, sensor depth, KLT, camera motion 'auto' = the MPS trajectory here)."""
+def corpus(tmp_path_factory):
+    """Three clean actions (seed 5: a book, a bottle, scissors) at 640 px."""
     root = tmp_path_factory.mktemp("accuracy")
     clean = FailureRates(static_object_narration=0.0, abrupt_camera_motion=0.0, textureless_view=0.0,
                          malformed_annotation=0.0, corrupt_video=0.0)
     generate(DATASET, root, clips=3, seed=5, rates=clean, actions_per_video=3, fisheye_size=640,
              pinhole_size=(640, 480), trajectory_hz=200.0, progress=False)
+    return root
+
+
+def _extract(root, config: IngestConfig, name: str):
     candidates = list_candidates(DATASET, root / DATASET)
-    lake = Lake(str(root / "lake"))
+    lake = Lake(str(root / name))
     for unit in plan_units(lake, DATASET, {v: s.fingerprint for v, s in candidates.videos.items()}, 1):
-        extract_unit(lake, unit, candidates.clips, candidates.videos, IngestConfig(), run_id="accuracy")
+        extract_unit(lake, unit, candidates.clips, candidates.videos, config, run_id="accuracy")
     return CorpusTruth(root, DATASET), lake.read_table("trajectories").to_pylist()
+
+
+def _pooled(truth, ok):
+    errors = [trajectory_errors(truth.reexpress(r), r["positions"], r["quaternions"]) for r in ok]
+    return (np.concatenate([e["position_m"][1:] for e in errors]),
+            np.concatenate([e["rotation_deg"][1:] for e in errors]))
+
+
+@pytest.fixture(scope="module")
+def extracted(corpus):
+    """The default offline configuration (oracle masks, sensor depth, KLT, camera motion 'auto' = the MPS
+    trajectory here)."""
+    return _extract(corpus, IngestConfig(), "lake")
 
 
 def test_default_configuration_meets_the_accuracy_targets_on_clean_actions(extracted):
@@ -35,9 +52,7 @@ def test_default_configuration_meets_the_accuracy_targets_on_clean_actions(extra
     assert len(rows) == 3 and all(truth.is_clean(r["clip_id"]) for r in rows)
     ok = [r for r in rows if r["status"] == "ok"]
     assert len(ok) >= 2, [r["error"] for r in rows]
-    errors = [trajectory_errors(truth.reexpress(r), r["positions"], r["quaternions"]) for r in ok]
-    position = np.concatenate([e["position_m"][1:] for e in errors])
-    rotation = np.concatenate([e["rotation_deg"][1:] for e in errors])
+    position, rotation = _pooled(truth, ok)
     # DESIGN targets: median position <= 1 cm, median rotation <= 3 degrees (measured: 1.0 mm, 0.4 degrees)
     assert np.median(position) <= 0.01 and np.median(rotation) <= 3.0, (np.median(position), np.median(rotation))
 
@@ -48,3 +63,19 @@ def test_a_clip_that_cannot_be_extracted_names_its_frames(extracted):
     assert all(r["positions"] is None and r["error"] for r in failed)
     for r in failed:  # the bottle: the hand hides it longer than the gap the chain may bridge
         assert "TooFewTrackedPointsError" in r["error"] and "frames" in r["error"], r["error"]
+
+
+def test_the_motion_segmenter_meets_its_target_without_masks(corpus):
+    """No object masks: the `motion` segmenter finds each object by its own motion (hand masks only keep the hand
+    out). Target: median position <= 2 cm. The book extracts; the bottle fails as with the oracle's masks (hidden
+    by the hand), the scissors because no frame pair keeps enough reliable flow to fit the camera: no evidence of
+    motion, so no mask rather than a guess."""
+    truth, rows = _extract(corpus, IngestConfig(extract=ExtractConfig(segmenter="motion", camera_motion="auto")),
+                           "lake-motion")
+    ok = [r for r in rows if r["status"] == "ok"]
+    assert len(ok) >= 1, [r["error"] for r in rows]
+    position, rotation = _pooled(truth, ok)
+    assert np.median(position) <= 0.02, (np.median(position), np.median(rotation))
+    for r in rows:
+        if r["status"] == "failed":
+            assert r["error"].split(":")[0] in ("EmptyMaskError", "TooFewTrackedPointsError"), r["error"]
