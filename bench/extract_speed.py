@@ -3,7 +3,8 @@ frames/s per stage and in total, and the ratio of extraction time to decode-only
 (encoded once as MP4 and decoded with OpenCV, as an adapter would), plus the accuracy against the known
 trajectory so that a faster setting is never read without its cost.
 Usage: python bench/extract_speed.py [--clips 3] [--frames 30] [--size 240x320] [--segmenter oracle]
-       [--camera-motion colored-icp] [--pixel-stride 1]"""
+       [--camera-motion colored-icp] [--pixel-stride 1]
+With --segmenter motion it also times the segmenter alone with and without its completion step on the same clips."""
 from __future__ import annotations
 
 import argparse
@@ -17,6 +18,7 @@ import numpy as np
 
 from tasks.extract import ExtractConfig, build_backends, extract
 from tasks.extract.geometry import rotation_angle_deg
+from tasks.extract.segment import MotionSegmenter
 from tasks.extract.toy_scene import make_clip
 
 STAGES = ("depth", "segment", "track", "register", "rotate")
@@ -62,10 +64,11 @@ def main() -> None:
 
     stage_seconds = {stage: 0.0 for stage in STAGES}
     total_seconds = decode_total = 0.0
-    position_errors, rotation_errors = [], []
+    position_errors, rotation_errors, toys = [], [], []
     with tempfile.TemporaryDirectory() as folder:
         for index in range(args.clips):
             toy = make_clip(num_frames=args.frames, size=size, seed=index, clip_id=f"bench-{index}")
+            toys.append(toy)
             decode_total += decode_seconds(toy.clip.frames, 20.0, Path(folder))
             start = time.perf_counter()
             extraction = extract(toy.clip, backends)
@@ -91,6 +94,16 @@ def main() -> None:
           f"extraction / decode = {total_seconds / decode_total:.1f}x")
     print(f"accuracy: median position error {1000 * np.median(position_errors):.1f} mm, "
           f"median rotation error {np.median(rotation_errors):.2f} deg (median over clips of per-clip medians)")
+    if args.segmenter == "motion":
+        timed = {}
+        for complete in (False, True):
+            segmenter = MotionSegmenter(dataclasses.replace(config.motion, complete_object=complete))
+            start = time.perf_counter()
+            for toy in toys:
+                segmenter.segment(toy.clip, toy.clip.depth)
+            timed[complete] = (time.perf_counter() - start) / len(toys)
+        print(f"motion segmenter alone: {timed[False]:.3f} s/clip without completion, {timed[True]:.3f} with "
+              f"(x{timed[True] / timed[False]:.2f})")
 
 
 if __name__ == "__main__":
