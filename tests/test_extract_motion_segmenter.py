@@ -228,3 +228,12 @@ def test_a_motion_explains_a_pixel_by_its_patch_not_its_grey_level():
     assert (np.abs(elsewhere - texture) < 20).mean() > 0.5  # a grey-level test would often pass
     assert explained(texture, elsewhere).mean() < 0.2
     assert not explained(np.full_like(texture, 128), np.full_like(texture, 128)).any()
+
+
+def test_completion_leaves_a_region_without_depth_as_it_is(moving_object_clip):
+    clip = moving_object_clip.clip
+    depth = clip.depth.copy()
+    depth[0][clip.masks[0]] = np.nan
+    segmenter = MotionSegmenter()
+    region = segmenter.completed(clip.masks[0], segmenter.evidence(clip, depth), clip, depth, None)
+    assert (region == clip.masks[0]).all()

@@ -276,6 +276,8 @@ class MotionSegmenter:
         core = region.ravel() & known & ~evidence.static.ravel()
         if core.sum() < max(1, p.min_core_fraction * (region.ravel() & known).sum()):
             core = region.ravel() & known
+        if not core.any():
+            return region  # no depth on the region: nothing to lift, nothing to grow by
         centre = np.median(points[core], axis=0)
         spread = np.percentile(np.linalg.norm(points[core] - centre, axis=1), 95)
         radius = float(np.clip(p.completion_extent * spread, *p.completion_radius_m))
