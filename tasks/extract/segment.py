@@ -176,7 +176,7 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
     # rim, an object's silhouette) does not read as vacated; unknown depth stays unknown.
     known_k = np.isfinite(depth_k) & (depth_k > 0)
     nearest = cv2.erode(np.where(known_k, depth_k, np.inf).astype(np.float32), np.ones((5, 5), np.uint8))
-    seen = np.where(np.isfinite(sample_depth(depth_k, predicted, np.inf)),
+    seen = np.where(np.isfinite(seen_static.depth),
                     sample_depth(np.where(np.isfinite(nearest), nearest, 0.0), predicted, np.inf), np.nan)
     with np.errstate(invalid="ignore"):
         behind = (seen - seen_static.z) > np.maximum(params.vacated_m, params.vacated_fraction * seen_static.z)
