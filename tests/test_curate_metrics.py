@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tasks.curate import metrics
-from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.geometry import quaternion_xyzw_to_matrix
 
 
 def test_bgts_hand_computed_with_zero_motion_steps():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from egolake.errors import InputError
-from tasks.ingest.decode import VideoWindows
+from tasks.video.decode import VideoWindows
 
 FPS = 30
 

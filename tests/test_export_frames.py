@@ -8,7 +8,7 @@ from egolake.errors import InputError
 from export_helpers import HEIGHT, VIDEO_FPS, WIDTH, background_level, clip_row, episode_row, write_video
 from tasks.camera.undistort import Undistorter
 from tasks.export.frames import episode_frames, iter_episode_frames, nearest, square, undistorter
-from tasks.ingest.decode import VideoWindows
+from tasks.video.decode import VideoWindows
 
 # an equidistant fisheye (no distortion terms) centred in the 64x48 frame
 FISHEYE = {"fx": None, "fy": None, "cx": None, "cy": None, "model": "fisheye624",

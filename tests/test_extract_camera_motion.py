@@ -4,7 +4,7 @@ import pytest
 from tasks.extract.camera_motion import (ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion, colored_icp,
                                          point_cloud)
 from tasks.extract.errors import MissingInputError, RegistrationError
-from tasks.extract.geometry import rotation_angle_deg
+from tasks.geometry import rotation_angle_deg
 from tasks.extract.toy_scene import make_clip
 from tasks.extract.track import Tracks
 

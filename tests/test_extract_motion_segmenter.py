@@ -3,13 +3,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from tasks.camera.pinhole import Intrinsics
 from tasks.extract import ExtractConfig, build_backends, extract
 from tasks.extract.backends import PipelineParams
-from tasks.extract.clip import Intrinsics
 from tasks.extract.errors import EmptyMaskError, TooFewTrackedPointsError
-from tasks.extract.geometry import rotation_angle_deg
 from tasks.extract.segment import MotionEvidence, MotionSegmenter, MotionSegmenterParams, independent_motion
 from tasks.extract.toy_scene import make_clip, smooth_texture
+from tasks.geometry import rotation_angle_deg
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,8 @@ def test_nothing_moving_is_an_empty_mask():
 
 
 def _stub_clip(hand):
-    from tasks.extract.clip import ClipInput, Intrinsics
+    from tasks.camera.pinhole import Intrinsics
+    from tasks.extract.clip import ClipInput
 
     height, width = 120, 160
     hands = None if hand is None else np.stack([hand, hand])

@@ -8,7 +8,7 @@ from tasks.extract import ClipInput, ExtractConfig, build_backends, extract, fai
 from tasks.extract.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
                                   TooFewTrackedPointsError)
 from tasks.extract.backends import PipelineParams
-from tasks.extract.geometry import rotation_angle_deg
+from tasks.geometry import rotation_angle_deg
 from tasks.extract.toy_scene import make_clip
 
 

@@ -1,6 +1,6 @@
 import numpy as np
 
-from tasks.extract.geometry import quaternion_xyzw, rotation_angle_deg, rotation_from_axis_angle
+from tasks.geometry import quaternion_xyzw, rotation_angle_deg, rotation_from_axis_angle
 from tasks.extract.rotate import kabsch, robust_kabsch
 
 

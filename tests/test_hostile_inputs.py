@@ -153,8 +153,8 @@ def test_nymeria_sequence_with_a_symlink_out_of_the_root_is_rejected(small_corpu
 
 
 def test_extraction_refuses_a_side_car_frame_that_links_out(small_corpus, tmp_path):
-    from tasks.extract.clip import Intrinsics
-    from tasks.ingest.decode import VideoWindows
+    from tasks.camera.pinhole import Intrinsics
+    from tasks.video.decode import VideoWindows
     from tasks.ingest.extract import VideoClips
 
     root = _copy_corpus(small_corpus, tmp_path, "ego4d")
@@ -215,7 +215,7 @@ def test_ego4d_frame_size_that_disagrees_with_the_stream_is_rejected(small_corpu
 
 def _stub_colmap(monkeypatch, tmp_path):
     from tasks.camera import colmap
-    from tasks.extract.clip import Intrinsics
+    from tasks.camera.pinhole import Intrinsics
 
     monkeypatch.setenv("EGOLAKE_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(colmap, "sample_frames", lambda path: [])

@@ -1,8 +1,7 @@
 """GT re-expression at an extractor's own start frame and timestamps (tasks/synth/truth.py)."""
 import numpy as np
 
-from tasks.extract.geometry import quaternion_xyzw, rigid, rotation_from_axis_angle
-from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.geometry import quaternion_xyzw, quaternion_xyzw_to_matrix, rigid, rotation_from_axis_angle
 from tasks.synth.truth import VideoTruth, camera_errors, geodesic_deg, trajectory_errors
 
 

@@ -18,7 +18,7 @@ from egolake.errors import InputError
 from tasks.adapters import vrs as vrs_recording
 from tasks.adapters.base import Camera, StreamInfo, VideoSource, probe_video, require_inside
 from tasks.camera import fisheye624
-from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.geometry import quaternion_xyzw_to_matrix
 
 RGB_LABEL = "camera-rgb"
 # The JSON of an Aria calibration carries no image size: projectaria-tools' `mps.read_online_calibration` gives

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from tasks.adapters.base import safe_join
-from tasks.extract.clip import Intrinsics
+from tasks.camera.pinhole import Intrinsics
 from tasks.extract.errors import ExtractionError
 
 SAMPLED_FRAMES = 24

@@ -11,7 +11,7 @@ import pyarrow as pa
 from egolake.ids import episode_id
 from schemas import from_rows
 from tasks.curate import metrics
-from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.geometry import quaternion_xyzw_to_matrix
 
 # A dropped episode gets the first reason that applies, in this order.
 REJECT_REASONS = ("extraction_failed", "too_short", "travel_distance", "bgts")

@@ -95,7 +95,7 @@ class RolloutRunner:
                 if done:
                     break
         if frames is not None:
-            from tasks.evaluate.video import write_mp4
+            from tasks.video.encode import write_mp4
 
             write_mp4(spec.video_path, frames, fps=env.metadata["render_fps"])
         return RolloutResult(

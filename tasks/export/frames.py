@@ -10,7 +10,7 @@ import numpy as np
 
 from egolake.errors import InputError
 from tasks.camera.undistort import Undistorter
-from tasks.ingest.decode import VideoWindows
+from tasks.video.decode import VideoWindows
 
 FISHEYE_MODEL = "fisheye624"
 FISHEYE_PARAMS = 15

@@ -13,8 +13,8 @@ import pyarrow.compute as pc
 
 from egolake.errors import EgolakeError, InputError
 from egolake.lake import Lake
-from tasks.ingest.decode import VideoWindows
 from tasks.export.frames import clip_of, episode_frames, undistorter
+from tasks.video.decode import VideoWindows
 
 CYAN, PURPLE = np.array([0, 255, 255]), np.array([128, 0, 128])  # RGB
 AXIS_COLORS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))
@@ -110,7 +110,7 @@ def render(lake: Lake, episode_id: str, out: str | Path, axes_every: int = 1, ax
     if out.suffix.lower() == ".png":
         cv2.imwrite(str(out), cv2.cvtColor(draw(frames[0], positions, rot6d, k, **style), cv2.COLOR_RGB2BGR))
     else:
-        from tasks.evaluate.video import write_mp4
+        from tasks.video.encode import write_mp4
 
         drawn = [draw(f, positions, rot6d, k, upto=t, **style) for t, f in enumerate(frames)]
         write_mp4(str(out), [_even(f) for f in drawn], max(1, round(episode["fps"] or clip["fps"])))

@@ -7,9 +7,9 @@
         row = failed_row(clip_input, error, backends)
 """
 from tasks.extract.backends import Backends, ExtractConfig, PipelineParams, build_backends
-from tasks.extract.clip import ClipInput, Intrinsics
+from tasks.extract.clip import ClipInput
 from tasks.extract.errors import ExtractionError
 from tasks.extract.pipeline import EXTRACTOR_VERSION, Extraction, extract, failed_row
 
 __all__ = ["Backends", "ClipInput", "EXTRACTOR_VERSION", "ExtractConfig", "Extraction", "ExtractionError",
-           "Intrinsics", "PipelineParams", "build_backends", "extract", "failed_row"]
+           "PipelineParams", "build_backends", "extract", "failed_row"]

@@ -9,9 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-from tasks.extract.clip import ClipInput, Intrinsics
+from tasks.camera.pinhole import Intrinsics, backproject, sample_depth
+from tasks.extract.clip import ClipInput
 from tasks.extract.errors import MissingInputError, RegistrationError
-from tasks.extract.geometry import backproject, sample_depth, transform_points
+from tasks.geometry import transform_points
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.track import Tracks
 

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tasks.extract.clip import ClipInput, Intrinsics
+from tasks.camera.pinhole import Intrinsics, backproject, project, sample_depth
+from tasks.extract.clip import ClipInput
 from tasks.extract.errors import MissingInputError
-from tasks.extract.geometry import backproject, project, sample_depth
 from tasks.extract.rotate import RobustFit, robust_kabsch
 
 

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.extract.clip import ClipInput, Intrinsics
-from tasks.extract.geometry import backproject, rigid, rotation_from_axis_angle, transform_points
+from tasks.camera.pinhole import Intrinsics, backproject
+from tasks.extract.clip import ClipInput
+from tasks.geometry import rigid, rotation_from_axis_angle, transform_points
 
 TEXEL_M = 0.002  # texture resolution on every surface
 LIGHT = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])

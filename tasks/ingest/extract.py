@@ -20,14 +20,15 @@ from egolake.errors import InputError, LakeError
 from egolake.lake import Lake
 from schemas import from_rows
 from tasks.adapters.base import VideoSource, require_inside
+from tasks.camera.pinhole import Intrinsics
 from tasks.camera.undistort import Undistorter
-from tasks.extract.backends import Backends, ExtractConfig, build_backends
-from tasks.extract.clip import ClipInput, Intrinsics
 from tasks.extract.action import ActionWindow, build_action, trim_clip
+from tasks.extract.backends import Backends, ExtractConfig, build_backends
+from tasks.extract.clip import ClipInput
 from tasks.extract.errors import ExtractionError
 from tasks.extract.pipeline import extract, failed_row
-from tasks.ingest.decode import VideoWindows, open_video
 from tasks.ingest.plan import STAGE, Unit
+from tasks.video.decode import VideoWindows, open_video
 
 
 class InvalidActionError(ExtractionError):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tasks.extract.geometry import quaternion_xyzw
+from tasks.geometry import quaternion_xyzw
 
 
 def mat_to_quat(m: np.ndarray) -> np.ndarray:

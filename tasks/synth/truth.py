@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.geometry import quaternion_xyzw_to_matrix
 
 
 def pose(position, quaternion_xyzw) -> np.ndarray:

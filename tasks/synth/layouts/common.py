@@ -12,7 +12,7 @@ import pandas as pd
 from tasks.camera import fisheye624
 from tasks.synth.cameras import ARIA_RGB_PARAMS_2880, ARIA_T_DEVICE_RGB
 from tasks.synth.frames import FrameTruth
-from tasks.extract.geometry import quaternion_xyzw_to_matrix
+from tasks.geometry import quaternion_xyzw_to_matrix
 from tasks.synth.geometry import mat_to_quat
 from tasks.synth.motion import Motion
 from tasks.synth.plan import VideoPlan

@@ -1,45 +1,11 @@
-"""Camera geometry shared by the stages: pinhole lifting and projection, depth lookup, rigid transforms, quaternions.
+"""Rigid transforms and rotations shared by the stages (adapters, synthetic corpus, extraction, curation).
 
-Conventions: OpenCV camera axes (x right, y down, z forward), metres, pixel (0, 0) centred at 0.0; rigid transforms
-are 4x4 matrices `a_from_b` mapping points of frame b into frame a; quaternions are (x, y, z, w).
+Conventions: metres; rigid transforms are 4x4 matrices `a_from_b` mapping points of frame b into frame a;
+quaternions are (x, y, z, w). Pinhole lifting and projection: tasks/camera/pinhole.py.
 """
 from __future__ import annotations
 
 import numpy as np
-
-from tasks.extract.clip import Intrinsics
-
-
-def backproject(uv: np.ndarray, z: np.ndarray, k: Intrinsics) -> np.ndarray:
-    """Pixels (N, 2) with depths (N,) -> camera points (N, 3): X = z * K^-1 [u, v, 1]."""
-    x = (uv[:, 0] - k.cx) / k.fx * z
-    y = (uv[:, 1] - k.cy) / k.fy * z
-    return np.stack([x, y, z], axis=1)
-
-
-def project(points: np.ndarray, k: Intrinsics) -> np.ndarray:
-    """Camera points (N, 3) -> pixels (N, 2): u = fx x / z + cx, v = fy y / z + cy."""
-    z = points[:, 2]
-    return np.stack([k.fx * points[:, 0] / z + k.cx, k.fy * points[:, 1] / z + k.cy], axis=1)
-
-
-def sample_depth(depth: np.ndarray, uv: np.ndarray, max_relative_step: float = 0.05) -> np.ndarray:
-    """Bilinear depth at sub-pixel positions (N, 2); NaN outside the image, where a neighbour is unknown, or across
-    a depth discontinuity (neighbours differing by more than `max_relative_step` of the nearest), because blending
-    an object's depth with the table behind it yields a point on neither."""
-    height, width = depth.shape
-    u, v = uv[:, 0], uv[:, 1]
-    inside = (u >= 0) & (v >= 0) & (u <= width - 1) & (v <= height - 1)
-    u0 = np.clip(np.floor(u).astype(int), 0, width - 2)
-    v0 = np.clip(np.floor(v).astype(int), 0, height - 2)
-    du, dv = np.clip(u - u0, 0, 1), np.clip(v - v0, 0, 1)
-    corners = np.stack([depth[v0, u0], depth[v0, u0 + 1], depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]], axis=1)
-    weights = np.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], axis=1)
-    with np.errstate(invalid="ignore"):
-        known = np.all(np.isfinite(corners) & (corners > 0), axis=1)
-        smooth = (corners.max(axis=1) - corners.min(axis=1)) <= max_relative_step * corners.min(axis=1)
-        z = np.sum(corners * weights, axis=1)
-    return np.where(inside & known & smooth, z, np.nan)
 
 
 def transform_points(a_from_b: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""MP4 writing for rollout inspection (PyAV, H.264)."""
+"""MP4 writing (PyAV, H.264): rollout videos of the evaluation, `egolake show --out FILE.mp4`."""
 from __future__ import annotations
 
 import os
