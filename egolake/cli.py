@@ -14,7 +14,7 @@ from egolake.errors import EgolakeError
 
 # one module per subcommand group, in help order
 COMMAND_MODULES = ("demo", "synth", "ingest", "curate", "evaluate", "merge", "train", "compare", "sql", "export",
-                   "show", "gc", "check_source", "sources")
+                   "show", "gc", "check_source", "sources", "vlm")
 
 
 def default_lake() -> str:

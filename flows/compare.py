@@ -91,7 +91,7 @@ def train_step(lake: str, train_flow, config: TrainConfig) -> dict:
 
 
 def training_config(settings: stage.Settings, folder: Path, steps: int, **data) -> TrainConfig:
-    return TrainConfig(out=str(folder), steps=steps, workers=settings.workers, **settings.training(), **data)
+    return TrainConfig(out=str(folder), steps=steps, workers=settings.workers, **{**settings.training(), **data})
 
 
 def evaluate_parameters(mixture: str, checkpoint_id: str, checkpoint_path: str, settings: stage.Settings,
@@ -128,8 +128,10 @@ def posttrain_step(lake: str, mixture: str, init: dict | None, demos: str, setti
                    out: Path) -> dict:
     inputs = stage.posttrain_inputs(mixture, init["id"] if init else None, dataset_fingerprint(Path(demos)), settings)
     folder = stage.run_folder(out, mixture, inputs)
+    # a pre-trained checkpoint brings its VLM; a new expert (scratch) takes the settings' one
+    start = {"init": init["path"], "vlm": None} if init else {}
     return train_step(lake, posttrain, training_config(settings, folder, settings.posttrain_steps, data=[demos],
-                                                       init=init["path"] if init else None))
+                                                       **start))
 
 
 @flow(name="compare-mixture", flow_run_name="compare-{plan.name}")

@@ -36,6 +36,8 @@ def register(sub) -> None:
     p.add_argument("--train-vision", action="store_true",
                    help="also train the VLM's vision tower (the random-initialized VLMs of tiny and small)")
     p.add_argument("--shift", type=int, default=0, metavar="PX", help="image augmentation: random translation")
+    p.add_argument("--vlm", metavar="PATH", help="the frozen VLM of every new expert: a folder of `egolake "
+                                                 "vlm-pretrain` (default: the preset's, randomly initialized)")
     p.add_argument("--workers", type=int, default=1, help="DataLoader workers and rollout processes (0: in process)")
     p.add_argument("--bridge", metavar="PATH", help="a downloaded Bridge port (LeRobot v2.0/v2.1/v3.0) instead of "
                                                     "the embedded Bridge-format set")
@@ -51,7 +53,7 @@ def run(args) -> int:
     from egolake.errors import EgolakeError
     from egolake.lake import Lake
     from flows.compare import compare
-    from tasks.compare.stage import Settings
+    from tasks.compare.stage import Settings, vlm_identity
     from tasks.evaluate.task import resolve_suite, resolve_tasks
 
     counts = (args.pretrain_steps, args.posttrain_steps, args.demos_per_task, args.rollouts, args.batch,
@@ -64,7 +66,9 @@ def run(args) -> int:
                         demos_per_task=args.demos_per_task, rollouts=args.rollouts, seed=args.seed,
                         tasks=tuple(t.name for t in tasks), batch=args.batch, lr=args.lr,
                         workers=args.workers, bridge_per_task=args.bridge_per_task,
-                        train_vision=args.train_vision, shift=args.shift)
+                        train_vision=args.train_vision, shift=args.shift,
+                        vlm=str(Path(args.vlm).resolve()) if args.vlm else None,
+                        vlm_id=vlm_identity(args.vlm) if args.vlm else None)
     # absolute: the paths go into mixture records, run settings and policy names that later runs compare
     state = compare(lake=Lake(args.lake).url, mixtures=[m.strip() for m in args.mixtures.split(",") if m.strip()],
                     out=str(Path(args.out).resolve()), settings=settings, bgts=args.bgts,

@@ -22,10 +22,12 @@ def _add_training_options(p, *, pretrain: bool) -> None:
     p.add_argument("--out", required=True, help="run folder for checkpoints (step-XXXXXX/) and loss.png")
     if pretrain:
         p.add_argument("--preset", default="small", help="tiny | small | paper (default %(default)s)")
-        p.add_argument("--vlm", help="local folder of a saved PaliGemma (weights, config, tokenizer); paper preset")
     else:
         p.add_argument("--init", help="checkpoint folder to start from; omit to post-train a fresh expert (scratch)")
         p.add_argument("--preset", default="small", help="with no --init: the preset of the fresh expert")
+    p.add_argument("--vlm", help="a new expert's frozen VLM: a local folder of a saved PaliGemma (the paper preset's "
+                                 "weights and tokenizer, or `egolake vlm-pretrain`'s); default: the preset's, randomly "
+                                 "initialized")
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch", type=int, default=8, help="global batch per optimizer step (default %(default)s)")
     p.add_argument("--grad-accum", type=int, default=1)

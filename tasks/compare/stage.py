@@ -59,11 +59,25 @@ class Settings:
     bridge_per_task: int = 25
     train_vision: bool = False
     shift: int = 0
+    vlm: str | None = None  # a new expert's frozen VLM folder (egolake vlm-pretrain); None: the preset's random one
+    vlm_id: str | None = None  # the hash of its weights (vlm_identity)
 
     def training(self) -> dict:
-        """What decides a training run's weights besides its data, init and steps."""
+        """What decides a training run's weights besides its data, init and steps (TrainConfig's fields)."""
         return {"preset": self.preset, "batch": self.batch, "lr": self.lr, "seed": self.seed,
-                "train_vision": self.train_vision, "shift": self.shift}
+                "train_vision": self.train_vision, "shift": self.shift, "vlm": self.vlm}
+
+    def fingerprinted(self) -> dict:
+        """training(), with the VLM named by its weights: a moved folder is the same VLM, a rebuilt one is not."""
+        return {**self.training(), "vlm": self.vlm_id}
+
+
+def vlm_identity(path: str) -> str:
+    """The hash of a saved VLM's weights."""
+    weights = Path(path) / "model.safetensors"
+    if not weights.is_file():
+        raise EgolakeError(f"--vlm {path}: no model.safetensors there (make one with `egolake vlm-pretrain`)")
+    return hashlib.sha256(weights.read_bytes()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -215,14 +229,14 @@ def recurated_export(lake: Lake, out: Path, delta_bgts: float) -> tuple[list[Dat
 
 def pretrain_inputs(manifest: dict, settings: Settings) -> dict:
     return {"flow": "pretrain", "mixture": manifest["mixture"], "mixture_fingerprint": manifest["fingerprint"],
-            "steps": settings.pretrain_steps, **settings.training()}
+            "steps": settings.pretrain_steps, **settings.fingerprinted()}
 
 
 def posttrain_inputs(mixture: str, init_checkpoint: str | None, demos_fingerprint: str, settings: Settings) -> dict:
     # the mixture's name too: two mixtures whose pre-training gave equal weights (equal data) would otherwise share
     # one post-training, whose manifest and evaluation rows name only the first
     return {"flow": "posttrain", "mixture": mixture, "init_checkpoint": init_checkpoint,
-            "demos_fingerprint": demos_fingerprint, "steps": settings.posttrain_steps, **settings.training()}
+            "demos_fingerprint": demos_fingerprint, "steps": settings.posttrain_steps, **settings.fingerprinted()}
 
 
 def run_folder(out: Path, mixture: str, inputs: dict) -> Path:

@@ -14,7 +14,9 @@ integrates dx/dt = v from t = 1 to 0 in Euler steps.
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import replace
 
 import torch
@@ -235,6 +237,15 @@ class Pi0(nn.Module):
         return x
 
 
+VLM_RECORD = "egolake_vlm.json"  # written beside a VLM that egolake made (tasks/vlm/pretrain.py): names its tokenizer
+
+
+def saved_tokenizer(path: str) -> str:
+    """The tokenizer of a saved VLM folder: the one egolake's record names, else the PaliGemma tokenizer in it."""
+    record = os.path.join(path, VLM_RECORD)
+    return json.loads(open(record).read())["tokenizer"] if os.path.isfile(record) else "vlm"
+
+
 def load_vlm(path: str, dtype: torch.dtype = torch.float32) -> PaliGemmaForConditionalGeneration:
     """A PaliGemma saved with save_pretrained (weights and config.json) in a local folder; nothing downloads."""
     try:
@@ -248,7 +259,7 @@ def config_for_vlm(cfg: PolicyConfig, vlm: PaliGemmaForConditionalGeneration, pa
     keeps the preset's width and MLP."""
     v, t = vlm.config.vision_config, vlm.config.text_config
     return replace(
-        cfg, vlm_path=path, tokenizer="vlm", vocab_size=t.vocab_size,
+        cfg, vlm_path=path, tokenizer=saved_tokenizer(path), vocab_size=t.vocab_size,
         vision=VisionConfig(image_size=v.image_size, patch_size=v.patch_size, hidden_size=v.hidden_size,
                             num_layers=v.num_hidden_layers, num_heads=v.num_attention_heads,
                             intermediate_size=v.intermediate_size),

@@ -99,6 +99,8 @@ def _mean_over_ranks(value: torch.Tensor, world: int) -> float:
 def build_model(cfg: TrainConfig):
     """(model, policy config, tokenizer): from `init`, or a new expert on the preset's VLM."""
     if cfg.init:
+        if cfg.vlm:
+            raise EgolakeError("--vlm is for a new expert: the checkpoint of --init brings its own VLM")
         model, init = ckpt_io.load_model(cfg.init)
         policy_cfg = model.cfg if cfg.chunk is None else replace(model.cfg, chunk=cfg.chunk)
         if policy_cfg.chunk != model.cfg.chunk:

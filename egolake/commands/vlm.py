@@ -1,0 +1,47 @@
+"""`egolake vlm-pretrain`: the sim-pretrained VLM of a preset (tasks/vlm/pretrain.py), a local folder for
+`--vlm PATH` of pretrain, posttrain and compare."""
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("vlm-pretrain", help="pre-train a preset's vision tower on labelled renders of the evaluation "
+                                            "scenes; the saved VLM is then used frozen (--vlm PATH)")
+    p.add_argument("--out", required=True, help="folder for the saved VLM (must not exist)")
+    p.add_argument("--preset", default="small", help="tiny | small (default %(default)s)")
+    p.add_argument("--suite", choices=["aloha", "simpler", "all"], default="all",
+                   help="whose scenes are rendered (default %(default)s)")
+    p.add_argument("--episodes-per-task", type=int, default=10,
+                   help="scripted-expert episodes rendered per task, a view every 2 steps (default %(default)s)")
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from rich.progress import Progress
+
+    from egolake.errors import EgolakeError
+    from tasks.vlm.pretrain import VisionPretrainConfig, pretrain_vision
+
+    if min(args.episodes_per_task, args.steps, args.batch) < 1:
+        raise EgolakeError("--episodes-per-task, --steps and --batch must be at least 1")
+    cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
+                               steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed)
+    with Progress() as progress:
+        bars: dict[str, int] = {}
+
+        def on_progress(phase: str, done: int, total: int) -> None:
+            if phase not in bars:
+                bars[phase] = progress.add_task(phase, total=total)
+            progress.update(bars[phase], completed=done)
+
+        result = pretrain_vision(cfg, args.out, on_progress)
+    first, last = result.val_loss[0][1], result.val_loss[-1][1]
+    print(f"{result.views} views of {result.episodes} episodes rendered in {result.render_s:.0f} s; trained "
+          f"{cfg.steps} steps in {result.train_s:.0f} s: held-out class loss {first:.3f} -> {last:.3f} (floor "
+          f"{result.label_entropy:.3f}), object patches classified right {result.object_accuracy:.1%}, pixel "
+          f"positions within {result.position_rms:.3f} (RMS, image half-widths)")
+    print(f"saved {result.out}: use it with --vlm {result.out}")
+    return 0

@@ -1,0 +1,1 @@
+"""The sim-pretrained VLM: labelled renders of the evaluation scenes and the vision pre-training on them."""

@@ -1,0 +1,104 @@
+"""Labelled views of the evaluation scenes, the data of the sim-pretrained VLM (tasks/vlm/pretrain.py).
+
+Along scripted-expert episodes of the evaluation tasks (the layouts, arm poses and grasps a policy will see), both
+cameras are rendered with MuJoCo's segmentation pass beside the RGB image; every pixel's geom is mapped to a class
+(its object, the robot, else background) and the classes' pixel shares are pooled over the vision tower's patch
+grid, with where each class's pixels lie: their mean image coordinates in the patch (so that a token says not only
+what it shows but where, finer than its patch, and the expert can read positions off the tokens' values, which
+carry no position of their own). The images are resized to the policy's image size exactly as observations are at evaluation
+(tasks/policy/inference.py), so the tower learns on what it will be shown."""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from tasks.evaluate.env import CAMERAS, PickPlaceEnv
+from tasks.evaluate.expert import ExpertNoise, ScriptedExpert
+from tasks.evaluate.rollout import rollout_seed
+from tasks.evaluate.task import Task
+from tasks.policy.data import resize_frames
+from tasks.scene.assets import ALL_OBJECTS, body_name
+
+BACKGROUND, ROBOT = 0, 1
+CLASSES = ("background", "robot", *sorted(ALL_OBJECTS))
+ROBOT_ROOT = "robot_base"
+RENDER_SIZE = 224  # the env's observation size: views are rendered as observations are, then resized
+EVERY = 2  # steps between two views of an episode (neighbouring control steps look nearly the same)
+
+
+@dataclass
+class SceneViews:
+    images: np.ndarray  # (N, S, S, 3) uint8 at the policy's image size
+    labels: np.ndarray  # (N, G*G, 3, len(CLASSES)) float32: per patch and class, the share of its pixels and
+    # their mean x, y (image coordinates in [-1, 1]; 0 where the class is absent)
+    episodes: int
+
+
+def geom_classes(model: mujoco.MjModel) -> np.ndarray:
+    """The class of every geom: the object whose root body holds it, the robot, else background."""
+    objects = {body_name(name): CLASSES.index(name) for name in ALL_OBJECTS}
+    classes = np.full(model.ngeom, BACKGROUND, dtype=np.int64)
+    for geom in range(model.ngeom):
+        body = model.geom_bodyid[geom]
+        while model.body_parentid[body] != 0:
+            body = model.body_parentid[body]
+        name = model.body(body).name
+        classes[geom] = ROBOT if name == ROBOT_ROOT else objects.get(name, BACKGROUND)
+    return classes
+
+
+def patch_labels(pixel_classes: np.ndarray, grid: int) -> np.ndarray:
+    """(H, W) class indices -> (grid*grid, 3, len(CLASSES)): per patch (row-major, as the tower's patches) and
+    class, the share of the patch's pixels and their mean x, y in image coordinates [-1, 1] (0 where absent)."""
+    h, w = pixel_classes.shape
+    onehot = torch.from_numpy(np.eye(len(CLASSES), dtype=np.float32)[pixel_classes]).permute(2, 0, 1)
+    ys, xs = torch.meshgrid(torch.linspace(-1, 1, h), torch.linspace(-1, 1, w), indexing="ij")
+    pooled = F.adaptive_avg_pool2d(torch.stack([onehot, onehot * xs, onehot * ys]), grid)  # (3, C, G, G)
+    share = pooled[0]
+    mean_xy = pooled[1:] / share.clamp(min=1e-6) * (share > 0)
+    return torch.cat([share[None], mean_xy]).flatten(2).permute(2, 0, 1).numpy()
+
+
+class _Segmenter:
+    def __init__(self, env: PickPlaceEnv):
+        self.renderer = mujoco.Renderer(env.model, RENDER_SIZE, RENDER_SIZE)
+        self.renderer.enable_segmentation_rendering()
+        self.classes = geom_classes(env.model)
+
+    def __call__(self, env: PickPlaceEnv, camera: str) -> np.ndarray:
+        self.renderer.update_scene(env.data, camera=CAMERAS[camera])
+        geom_ids = self.renderer.render()[..., 0]  # -1 where no geom (the sky)
+        return np.where(geom_ids >= 0, self.classes[np.clip(geom_ids, 0, None)], BACKGROUND)
+
+
+def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_size: int, grid: int,
+                 on_episode: Callable[[], None] | None = None) -> SceneViews:
+    images, labels = [], []
+    for task in tasks:
+        env = PickPlaceEnv(task, image_size=RENDER_SIZE)
+        segment = _Segmenter(env)
+        for episode in range(episodes_per_task):
+            episode_seed = rollout_seed(seed, task.name, episode)
+            observation, _ = env.reset(seed=episode_seed)
+            expert = ScriptedExpert(ExpertNoise())
+            expert.reset(env, episode_seed)
+            done, step = False, 0
+            while not done:
+                if step % EVERY == 0:
+                    for camera in env.cameras:
+                        frame = torch.from_numpy(observation[camera]).permute(2, 0, 1)[None].float() / 255.0
+                        images.append(resize_frames(frame, image_size)[0])
+                        labels.append(patch_labels(segment(env, camera), grid))
+                observation, _, terminated, truncated, _ = env.step(expert.act())
+                step += 1
+                done = terminated or truncated or (expert.finished and env.score.success)
+            if on_episode:
+                on_episode()
+        segment.renderer.close()
+        env.close()
+    return SceneViews(np.stack(images), np.stack(labels), episodes_per_task * len(tasks))

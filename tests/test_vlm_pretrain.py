@@ -1,0 +1,88 @@
+"""The sim-pretrained VLM at the tiny preset: labelled views of the scenes, a tower that learns them, a saved folder
+that a new expert loads frozen and trains on, and a checkpoint that refers to it."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policy_helpers import make_dataset
+from tasks.evaluate.env import PickPlaceEnv
+from tasks.evaluate.task import resolve_tasks
+from tasks.policy import checkpoint as ckpt_io
+from tasks.policy.model import VLM_RECORD, load_vlm
+from tasks.policy.train import TrainConfig, train
+from tasks.scene.assets import ALL_OBJECTS
+from tasks.vlm.pretrain import VisionPretrainConfig, pretrain_vision
+from tasks.vlm.scene_views import BACKGROUND, CLASSES, ROBOT, _Segmenter, patch_labels
+
+
+def test_segmentation_names_the_objects_the_robot_and_background():
+    task = resolve_tasks("carrot-pot")[0]
+    env = PickPlaceEnv(task, image_size=64)
+    env.reset(seed=3)
+    segment = _Segmenter(env)
+    seen = {CLASSES[c] for c in np.unique(segment(env, "image"))}
+    segment.renderer.close()
+    env.close()
+    assert {"background", "robot", task.food, task.container} <= seen
+    assert seen <= {"background", "robot", *ALL_OBJECTS}
+
+
+def test_patch_labels_pool_the_shares_and_positions_of_each_patch():
+    pixels = np.zeros((5, 5), dtype=np.int64)  # pixel centres at x, y = -1, -0.5, 0, 0.5, 1
+    pixels[:2, :2] = ROBOT
+    pixels[4, 4] = ROBOT
+    labels = patch_labels(pixels, grid=1)
+    assert labels.shape == (1, 3, len(CLASSES))
+    share, x, y = labels[0, :, ROBOT]
+    assert share == pytest.approx(5 / 25)
+    assert x == pytest.approx((2 * -1 + 2 * -0.5 + 1) / 5) and y == pytest.approx(x)
+    assert labels[0, 0, BACKGROUND] == pytest.approx(20 / 25)
+    assert labels[0, 1:, 3].tolist() == [0.0, 0.0]  # an absent class: no position
+    quarters = patch_labels(np.where(np.arange(4)[None, :] >= 2, ROBOT, BACKGROUND).repeat(4, 0), grid=2)
+    np.testing.assert_allclose(quarters[:, 0, ROBOT], [0.0, 1.0, 0.0, 1.0])  # row-major: the right column's
+    np.testing.assert_allclose(quarters[[1, 3], 1, ROBOT], (1 / 3 + 1) / 2)  # x of the pixels at 1/3 and 1
+
+
+@pytest.fixture(scope="module")
+def tiny_vlm(tmp_path_factory):
+    out = tmp_path_factory.mktemp("vlm") / "tiny-vlm"
+    cfg = VisionPretrainConfig(preset="tiny", suite="aloha", episodes_per_task=1, steps=60, batch=16, lr=3e-3)
+    return out, pretrain_vision(cfg, out)
+
+
+def test_pretraining_learns_the_views_and_saves_a_loadable_vlm(tiny_vlm):
+    out, result = tiny_vlm
+    assert result.episodes == 4 and result.views > 50  # both cameras every 2 steps of four expert episodes
+    (_, first_class, first_position), (_, last_class, last_position) = result.val_loss[0], result.val_loss[-1]
+    assert last_class < 0.5 * first_class  # from a random tower's guess towards the labels' own entropy
+    assert last_class > result.label_entropy - 1e-6
+    assert last_position < first_position and result.position_rms < 0.5
+    assert not (out.parent / "tiny-vlm.partial").exists()
+    record = json.loads((out / VLM_RECORD).read_text())
+    assert record["tokenizer"] == "bytes" and record["classes"] == list(CLASSES)
+    assert record["settings"]["steps"] == 60
+    vlm = load_vlm(str(out))
+    assert vlm.config.vision_config.image_size == 32  # the tiny preset's tower
+    with pytest.raises(Exception, match="exists"):
+        pretrain_vision(VisionPretrainConfig(preset="tiny", episodes_per_task=1, steps=1), out)
+
+
+def test_a_new_expert_trains_on_the_frozen_vlm(tiny_vlm, tmp_path):
+    out, _ = tiny_vlm
+    data = make_dataset(tmp_path / "demos", episodes=3, frames=10, cameras=2, state_dim=7, action_dim=7)
+    result = train(TrainConfig(data=[str(data)], out=str(tmp_path / "run"), preset="tiny", vlm=str(out), steps=4,
+                               batch=4, lr=1e-3, workers=0, chunk=6))
+    checkpoint = result.checkpoints[-1]
+    model, saved = ckpt_io.load_model(checkpoint.path)
+    assert saved.config.vlm_path == str(out) and saved.config.tokenizer == "bytes"
+    assert not (checkpoint.path / "vlm").exists()  # the checkpoint refers to the VLM folder, it does not copy it
+    frozen = load_vlm(str(out)).state_dict()
+    for name, value in model.vlm.state_dict().items():
+        assert torch.equal(value, frozen[name]), name  # post-training left the VLM as it was saved
+    with pytest.raises(Exception, match="brings its own VLM"):
+        train(TrainConfig(data=[str(data)], out=str(tmp_path / "again"), init=str(checkpoint.path), vlm=str(out),
+                          steps=1, batch=4, workers=0))
