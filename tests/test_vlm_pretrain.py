@@ -45,6 +45,7 @@ def test_patch_labels_pool_the_shares_and_positions_of_each_patch():
     quarters = patch_labels(np.where(np.arange(4)[None, :] >= 2, ROBOT, BACKGROUND).repeat(4, 0), grid=2)
     np.testing.assert_allclose(quarters[:, 0, ROBOT], [0.0, 1.0, 0.0, 1.0])  # row-major: the right column's
     np.testing.assert_allclose(quarters[[1, 3], 1, ROBOT], (1 / 3 + 1) / 2)  # x of the pixels at 1/3 and 1
+    np.testing.assert_allclose(quarters[[1, 3], 2, ROBOT], [-2 / 3, 2 / 3])  # y of rows -1, -1/3 and 1/3, 1
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from tasks.evaluate.env import CAMERAS, PickPlaceEnv
 from tasks.evaluate.expert import ExpertNoise, ScriptedExpert
@@ -54,14 +53,20 @@ def geom_classes(model: mujoco.MjModel) -> np.ndarray:
 
 def patch_labels(pixel_classes: np.ndarray, grid: int) -> np.ndarray:
     """(H, W) class indices -> (grid*grid, 3, len(CLASSES)): per patch (row-major, as the tower's patches) and
-    class, the share of the patch's pixels and their mean x, y in image coordinates [-1, 1] (0 where absent)."""
+    class, the share of the patch's pixels and their mean x, y in image coordinates [-1, 1] (0 where absent).
+    A pixel belongs to the patch its centre falls in."""
     h, w = pixel_classes.shape
-    onehot = torch.from_numpy(np.eye(len(CLASSES), dtype=np.float32)[pixel_classes]).permute(2, 0, 1)
-    ys, xs = torch.meshgrid(torch.linspace(-1, 1, h), torch.linspace(-1, 1, w), indexing="ij")
-    pooled = F.adaptive_avg_pool2d(torch.stack([onehot, onehot * xs, onehot * ys]), grid)  # (3, C, G, G)
-    share = pooled[0]
-    mean_xy = pooled[1:] / share.clamp(min=1e-6) * (share > 0)
-    return torch.cat([share[None], mean_xy]).flatten(2).permute(2, 0, 1).numpy()
+    rows, cols = np.divmod(np.arange(h * w), w)
+    patch = (rows * grid // h) * grid + cols * grid // w
+    bins = patch * len(CLASSES) + pixel_classes.ravel()
+    size = grid * grid * len(CLASSES)
+    counts = np.bincount(bins, minlength=size).astype(np.float64)
+    x = np.bincount(bins, weights=np.linspace(-1, 1, w)[cols], minlength=size)
+    y = np.bincount(bins, weights=np.linspace(-1, 1, h)[rows], minlength=size)
+    per_patch = np.bincount(patch, minlength=grid * grid).astype(np.float64)
+    present = np.maximum(counts, 1)
+    labels = np.stack([counts / np.repeat(per_patch, len(CLASSES)), x / present, y / present])
+    return labels.reshape(3, grid * grid, len(CLASSES)).transpose(1, 0, 2).astype(np.float32)
 
 
 class _Segmenter:
