@@ -7,8 +7,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from egolake.lake import Lake
-from tasks.ingest.extract import IngestConfig, extract_unit
 from tasks.ingest.plan import Unit
+from tasks.ingest.unit import IngestConfig, extract_unit
 
 
 def corrupt_videos(corpus: Path, dataset: str) -> set[str]:

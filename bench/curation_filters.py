@@ -22,8 +22,8 @@ import pyarrow.parquet as pq
 from egolake.lake import Lake
 from tasks.curate.episodes import CurationParams, curate
 from tasks.extract.config_io import extract_config
-from tasks.ingest.extract import IngestConfig
 from tasks.ingest.stage import plan_dataset
+from tasks.ingest.unit import IngestConfig
 
 from corpus_units import extract_units  # noqa: I001 - bench/, the script's folder
 

@@ -34,9 +34,9 @@ from corpus_units import extract_units  # noqa: E402  (bench/, the script's fold
 from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
-from tasks.ingest import extract as ingest_extract  # noqa: E402
-from tasks.ingest.extract import IngestConfig  # noqa: E402
+from tasks.ingest import unit as ingest_unit  # noqa: E402
 from tasks.ingest.plan import plan_units  # noqa: E402
+from tasks.ingest.unit import IngestConfig  # noqa: E402
 from tasks.synth.truth import CorpusTruth, camera_errors, trajectory_errors  # noqa: E402
 
 DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
@@ -58,7 +58,7 @@ class Recorder:
         self.camera: dict[str, np.ndarray] = {}
         self.timings: dict[str, dict[str, float]] = {}
         self.frames: dict[str, int] = {}
-        self._real = ingest_extract.extract
+        self._real = ingest_unit.extract
 
     def __enter__(self):
         def recording(clip, backends):
@@ -68,11 +68,11 @@ class Recorder:
             self.frames[clip.clip_id] = clip.num_frames
             return extraction
 
-        ingest_extract.extract = recording
+        ingest_unit.extract = recording
         return self
 
     def __exit__(self, *exc):
-        ingest_extract.extract = self._real
+        ingest_unit.extract = self._real
 
 
 def run_ingest(corpus: Path, dataset: str, config: ExtractConfig, lake_root: Path, max_videos: int,

@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 
 from tasks.extract import ExtractConfig, build_backends, extract
-from tasks.geometry import rotation_angle_deg
 from tasks.extract.segment import MotionSegmenter
 from tasks.extract.toy_scene import make_clip
+from tasks.geometry import rotation_angle_deg
 
 STAGES = ("depth", "segment", "track", "register", "rotate")
 

@@ -1,7 +1,7 @@
 """Prefect's cost on the extraction fan-out: wall time of the same extraction units (1-2 synthetic videos each)
 through a Prefect flow (a plan task, then one `extract-unit` task per unit: flows/steps.py, on a local
 `prefect server start` with SQLite, ProcessPoolTaskRunner with W workers) against a plain
-`concurrent.futures.ProcessPoolExecutor(W)` calling the same unit function (tasks/ingest/extract.py:extract_unit), with 1 and 2 workers. Every measurement starts from a
+`concurrent.futures.ProcessPoolExecutor(W)` calling the same unit function (tasks/ingest/unit.py:extract_unit), with 1 and 2 workers. Every measurement starts from a
 fresh lake, so every unit is extracted each time. The server's start and the first flow run are one-off
 and reported apart.
 Prints wall seconds, units/min, and Prefect's overhead in percent of the plain pool's wall time. Exits non-zero
@@ -63,7 +63,7 @@ def start_server(home: Path) -> tuple[subprocess.Popen, float]:
 
 def _unit(lake: str, unit, clips, videos, config, run_id) -> dict:
     from egolake.lake import Lake
-    from tasks.ingest.extract import extract_unit as extract_unit_fn
+    from tasks.ingest.unit import extract_unit as extract_unit_fn
 
     return extract_unit_fn(Lake(lake), unit, clips, videos, config, run_id)
 
@@ -136,7 +136,7 @@ def main() -> None:
     root = str(summary.root)
     num_shards = 2 * summary.videos  # most shards hold one video, a few two (stable hash)
     from tasks.extract.backends import ExtractConfig
-    from tasks.ingest.extract import IngestConfig
+    from tasks.ingest.unit import IngestConfig
 
     config = IngestConfig(extract=ExtractConfig(camera_motion=args.camera_motion))
 

@@ -11,7 +11,7 @@ from egolake.lake import Lake
 from flows import steps
 from tasks.curate.episodes import CurationParams
 from tasks.extract.config_io import extract_config
-from tasks.ingest.extract import IngestConfig
+from tasks.ingest.unit import IngestConfig
 
 
 def ingest_config(target_fps: float, extract: dict | None) -> IngestConfig:

@@ -13,6 +13,7 @@ from flows.ingest import ingest_config
 from tasks.curate.episodes import CurationParams
 from tasks.curate.stage import STAGE as CURATE_STAGE
 from tasks.ingest import stage
+from tasks.ingest.plan import PLAN_STAGE
 
 
 @flow(name="rerun-failed")
@@ -29,7 +30,7 @@ def rerun_failed(lake: str, run: str | None = None, dataset: str | None = None, 
     plans = stage.replan_failed(store, items, run_id)
     # a failed plan or curation step is redone by planning its dataset again from scratch
     replanned = [steps.plan_dataset.submit(lake, i.dataset, i.source, None, run_id, flow_run.id, options=i.options)
-                 for i in items if i.stage == stage.PLAN_STAGE]
+                 for i in items if i.stage == PLAN_STAGE]
     wait(replanned)
     extracted = steps.extract_all(lake, [*plans.values(), *(f.result() for f in replanned if f.state.is_completed())],
                                   ingest_config(target_fps, extract), run_id, flow_run.id)

@@ -20,9 +20,9 @@ from tasks.curate.episodes import CurationParams
 from tasks.curate.stage import curate_shard as curate_shard_fn
 from tasks.curate.stage import pending_curation, pending_normalization, publish_normalization
 from tasks.ingest import stage
-from tasks.ingest.extract import IngestConfig
-from tasks.ingest.extract import extract_unit as extract_unit_fn
 from tasks.ingest.plan import Unit
+from tasks.ingest.unit import IngestConfig
+from tasks.ingest.unit import extract_unit as extract_unit_fn
 
 if TYPE_CHECKING:
     from tasks.policy.train import TrainConfig

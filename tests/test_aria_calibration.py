@@ -91,9 +91,9 @@ def test_a_broken_calibration_is_named_by_file_line_and_field(tmp_path, edit, fi
 def test_a_broken_calibration_fails_its_unit_in_the_ledger_and_a_rerun_after_repair_succeeds(small_corpus, tmp_path,
                                                                                           lake):
     from tasks.extract.backends import ExtractConfig
-    from tasks.ingest.extract import IngestConfig, extract_unit
     from tasks.ingest.plan import failed_units
     from tasks.ingest.stage import plan_dataset, replan_failed, rerun_items
+    from tasks.ingest.unit import IngestConfig, extract_unit
 
     root = tmp_path / "nymeria"
     shutil.copytree(small_corpus / "nymeria", root)

@@ -124,8 +124,8 @@ def test_a_nymeria_root_with_vrs_only_is_listed_from_the_recording(tmp_path):
 
 def test_a_nymeria_root_with_vrs_only_ingests_end_to_end(tmp_path, lake):
     from tasks.extract.backends import ExtractConfig
-    from tasks.ingest.extract import IngestConfig, extract_unit
     from tasks.ingest.stage import plan_dataset
+    from tasks.ingest.unit import IngestConfig, extract_unit
 
     root, name = nymeria_vrs_root(tmp_path)
     run = lake.start_run("ingest", {"sources": {"nymeria": str(root)}})
@@ -146,9 +146,9 @@ def test_a_nymeria_root_with_vrs_only_ingests_end_to_end(tmp_path, lake):
 
 def test_source_options_reach_the_adapters_and_the_rerun_of_a_failed_unit(tmp_path, lake):
     from tasks.extract.backends import ExtractConfig
-    from tasks.ingest.extract import IngestConfig, extract_unit
     from tasks.ingest.plan import failed_units
     from tasks.ingest.stage import plan_dataset, replan_failed, rerun_items
+    from tasks.ingest.unit import IngestConfig, extract_unit
 
     root, name = nymeria_vrs_root(tmp_path)
     assert plan_dataset(lake, "nymeria", root, 1, run_id="r0", options={"aria_input": "mp4"}).videos == {}

@@ -10,11 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
+from tasks.errors import BackendError, EndpointError, ExtractionError, VLMResponseError
 from tasks.extract import ExtractConfig
-from tasks.extract.action import (ActionWindow, Bounds, EndpointError, NarrationBoundsParams, OpenAIBoundsParams,
-                                  VLMResponseError, build_action, motion_energy, parse_answer, sample_times,
-                                  trim_clip, trim_to_motion)
-from tasks.extract.errors import BackendError, ExtractionError
+from tasks.extract.action import (ActionWindow, Bounds, NarrationBoundsParams, OpenAIBoundsParams, build_action,
+                                  motion_energy, parse_answer, sample_times, trim_clip, trim_to_motion)
 from tasks.extract.toy_scene import make_clip, smooth_texture
 
 FPS = 20.0

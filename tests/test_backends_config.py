@@ -3,10 +3,10 @@ import json
 
 import pytest
 
+from tasks.errors import BackendError
 from tasks.extract import ExtractConfig
 from tasks.extract.backends import FACTORIES
 from tasks.extract.config_io import config_dict, extract_config
-from tasks.extract.errors import BackendError
 
 
 def test_every_backend_of_the_design_is_registered():

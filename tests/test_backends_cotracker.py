@@ -10,9 +10,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from tasks.errors import BackendError  # noqa: E402
 from tasks.extract import ExtractConfig, build_backends  # noqa: E402
 from tasks.extract.cotracker import CoTrackerParams  # noqa: E402
-from tasks.extract.errors import BackendError  # noqa: E402
 
 SHIFT = (2.0, -1.0)  # pixels per frame at the model's resolution
 OCCLUDED_X = 20.0  # points queried left of this are reported occluded (probability 0.2) on frame 2 only

@@ -8,8 +8,8 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from tasks.errors import BackendError, EmptyMaskError  # noqa: E402
 from tasks.extract import ExtractConfig, build_backends  # noqa: E402
-from tasks.extract.errors import BackendError, EmptyMaskError  # noqa: E402
 from tasks.extract.grounded_sam import GroundedSamParams, grounding_prompt  # noqa: E402
 from tasks.extract.toy_scene import make_clip  # noqa: E402
 

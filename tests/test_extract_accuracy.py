@@ -7,8 +7,8 @@ import pytest
 from egolake.lake import Lake
 from tasks.adapters import list_candidates
 from tasks.extract.backends import ExtractConfig
-from tasks.ingest.extract import IngestConfig, extract_unit
 from tasks.ingest.plan import plan_units
+from tasks.ingest.unit import IngestConfig, extract_unit
 from tasks.synth import FailureRates, generate
 from tasks.synth.truth import CorpusTruth, trajectory_errors
 

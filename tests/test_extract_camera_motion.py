@@ -3,10 +3,10 @@ import pytest
 
 from tasks.extract.camera_motion import (ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion, colored_icp,
                                          point_cloud)
-from tasks.extract.errors import MissingInputError, RegistrationError
-from tasks.geometry import rotation_angle_deg
+from tasks.errors import MissingInputError, RegistrationError
 from tasks.extract.toy_scene import make_clip
 from tasks.extract.track import Tracks
+from tasks.geometry import rotation_angle_deg
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from tasks.errors import BackendError
 from tasks.extract import ExtractConfig, build_backends
 from tasks.extract.depth_anything import DepthAnythingParams
-from tasks.extract.errors import BackendError
 from tasks.extract.toy_scene import make_clip
 
 

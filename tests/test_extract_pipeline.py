@@ -5,11 +5,11 @@ import pytest
 
 from schemas.tables import from_rows
 from tasks.extract import ClipInput, ExtractConfig, build_backends, extract, failed_row
-from tasks.extract.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
+from tasks.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
                                   TooFewTrackedPointsError)
 from tasks.extract.backends import PipelineParams
-from tasks.geometry import rotation_angle_deg
 from tasks.extract.toy_scene import make_clip
+from tasks.geometry import rotation_angle_deg
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 import numpy as np
 
-from tasks.geometry import quaternion_xyzw, rotation_angle_deg, rotation_from_axis_angle
 from tasks.extract.rotate import kabsch, robust_kabsch
+from tasks.geometry import quaternion_xyzw, rotation_angle_deg, rotation_from_axis_angle
 
 
 def _known_motion(rng, count=300):

@@ -154,8 +154,8 @@ def test_nymeria_sequence_with_a_symlink_out_of_the_root_is_rejected(small_corpu
 
 def test_extraction_refuses_a_side_car_frame_that_links_out(small_corpus, tmp_path):
     from tasks.camera.pinhole import Intrinsics
+    from tasks.ingest.unit import VideoClips
     from tasks.video.decode import VideoWindows
-    from tasks.ingest.extract import VideoClips
 
     root = _copy_corpus(small_corpus, tmp_path, "ego4d")
     found = list_candidates("ego4d", root)
@@ -523,8 +523,8 @@ def test_a_timestamp_outside_its_video_is_one_reject_not_a_failed_unit(small_cor
 KILLED_BEFORE_CURATION = """
 import os, signal, sys
 from egolake.lake import Lake
-from tasks.ingest.extract import IngestConfig, extract_unit
 from tasks.ingest.stage import plan_dataset
+from tasks.ingest.unit import IngestConfig, extract_unit
 lake = Lake(sys.argv[1])
 run = lake.start_run("ingest", {"sources": {"nymeria": sys.argv[2]}})
 plan = plan_dataset(lake, "nymeria", sys.argv[2], 2, run)
@@ -600,8 +600,8 @@ def test_class5_a_committed_file_overwritten_behind_egolake_is_refused_and_rerun
 def test_class6_a_non_finite_pose_fails_its_unit_once_naming_the_file_and_siblings_commit(small_corpus, tmp_path):
     from egolake.errors import is_transient
     from tasks.adapters import aria
-    from tasks.ingest.extract import IngestConfig, extract_unit
     from tasks.ingest.stage import plan_dataset
+    from tasks.ingest.unit import IngestConfig, extract_unit
 
     lake = Lake(tmp_path / "lake")
     roots = {name: _copy_corpus(small_corpus, tmp_path, name) for name in ("hdepic", "nymeria")}
@@ -627,8 +627,8 @@ def test_class6_a_non_finite_pose_fails_its_unit_once_naming_the_file_and_siblin
 CONCURRENT_EXTRACT = """
 import sys
 from egolake.lake import Lake
-from tasks.ingest.extract import IngestConfig, extract_unit
 from tasks.ingest.stage import plan_dataset
+from tasks.ingest.unit import IngestConfig, extract_unit
 lake = Lake(sys.argv[1])
 plan = plan_dataset(lake, "nymeria", sys.argv[2], 2, sys.argv[3])
 for unit in plan.units:

@@ -51,6 +51,28 @@ def test_floor_imports_only_from_below(floor):
     assert not violations, "\n".join(violations)
 
 
+# the pieces several stages share, and what each must not import sideways: a stage's package
+STAGES = tuple(f"tasks.{s}" for s in ("extract", "ingest", "curate", "export", "evaluate", "synth", "merge", "policy",
+                                      "compare"))
+SHARED = {
+    "tasks/camera": STAGES,  # pinhole intrinsics and projection, Fisheye624, undistortion, COLMAP intrinsics
+    "tasks/video": STAGES,  # clip-window decoding, MP4 writing
+    "tasks/geometry.py": STAGES,  # rigid transforms, quaternions
+    "tasks/errors.py": STAGES,  # the extraction errors
+    "tasks/export": ("tasks.ingest", "tasks.evaluate", "tasks.extract"),
+}
+
+
+@pytest.mark.parametrize("shared", list(SHARED))
+def test_shared_pieces_do_not_import_the_stages_sideways(shared):
+    path = REPO / shared
+    files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    assert files, f"no files found for {shared}"
+    violations = [f"{f.relative_to(REPO)} imports {module}" for f in files for module in sorted(imported_modules(f))
+                  if any(_within(module, prefix) for prefix in SHARED[shared])]
+    assert not violations, "\n".join(violations)
+
+
 def test_the_scan_sees_function_level_imports(tmp_path):
     sample = tmp_path / "sample.py"
     sample.write_text("def f():\n    from prefect import flow\n    import flows.ingest\n")

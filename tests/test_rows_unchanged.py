@@ -31,8 +31,8 @@ def build_rows(out: Path) -> dict[str, list[dict]]:
     from egolake.lake import Lake
     from tasks.curate.episodes import CurationParams
     from tasks.curate.stage import curate_shard, publish_normalization
-    from tasks.ingest.extract import IngestConfig, extract_unit
     from tasks.ingest.stage import plan_dataset
+    from tasks.ingest.unit import IngestConfig, extract_unit
     from tasks.synth import FailureRates, generate
 
     # readable failures at their default rates; file-level ones (which fail a whole unit) off

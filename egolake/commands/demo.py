@@ -37,18 +37,20 @@ def _failures_are_injected(lake_url: str, corpus: Path) -> bool:
     import pyarrow.parquet as pq
 
     from egolake.lake import Lake
+    from tasks.ingest.plan import EXTRACT_STAGE
 
     corrupt = set()
     for dataset in DATASETS:
         videos = pq.read_table(corpus / "ground_truth" / dataset / "videos.parquet", columns=["video_id", "corrupt"])
         corrupt |= {r["video_id"] for r in videos.to_pylist() if r["corrupt"]}
     failed = [m for m in Lake(lake_url).latest_attempts().values() if m["status"] == "failed"]
-    return bool(failed) and all(m["stage"] == "extract" and set(m["videos"]) & corrupt for m in failed)
+    return bool(failed) and all(m["stage"] == EXTRACT_STAGE and set(m["videos"]) & corrupt for m in failed)
 
 
 def run(args) -> int:
     from egolake import catalog
     from egolake.lake import Lake
+    from tasks.ingest.plan import EXTRACT_STAGE
 
     out = Path(args.out)
     corpus = out / "corpus"

@@ -35,6 +35,11 @@ class Camera:
     params: tuple[float, ...]
 
 
+# In the instance masks beside a video (VideoSource.mask_dir), the label of the wearer's hand
+# (docs/synthetic-corpus.md): the synthetic corpus writes it, the extraction keeps those pixels out of the background.
+HAND_ID = 255
+
+
 @dataclass
 class VideoSource:
     dataset: str

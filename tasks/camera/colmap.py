@@ -19,18 +19,11 @@ import numpy as np
 
 from tasks.adapters.base import safe_join
 from tasks.camera.pinhole import Intrinsics
-from tasks.extract.errors import ExtractionError
+from tasks.errors import NoInitialPairError
 
 SAMPLED_FRAMES = 24
 MIN_REGISTERED, MIN_REGISTERED_FRACTION = 8, 0.5
 CAMERA_MODEL = "SIMPLE_RADIAL"  # f, cx, cy, k: consumer action cameras are mildly distorted
-
-
-class NoInitialPairError(ExtractionError):
-    """COLMAP could not initialize a reconstruction: the paper drops such videos."""
-
-    def __str__(self) -> str:
-        return f"no_initial_pair: {super().__str__()}"
 
 
 def _cache_dir() -> Path:

@@ -6,9 +6,9 @@
     except ExtractionError as error:
         row = failed_row(clip_input, error, backends)
 """
+from tasks.errors import ExtractionError
 from tasks.extract.backends import Backends, ExtractConfig, PipelineParams, build_backends
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import ExtractionError
 from tasks.extract.pipeline import EXTRACTOR_VERSION, Extraction, extract, failed_row
 
 __all__ = ["Backends", "ClipInput", "EXTRACTOR_VERSION", "ExtractConfig", "Extraction", "ExtractionError",

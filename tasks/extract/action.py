@@ -28,18 +28,8 @@ from typing import Callable, Protocol
 import cv2
 import numpy as np
 
-from egolake.errors import EgolakeError
+from tasks.errors import BackendError, EndpointError, ExtractionError, VLMResponseError
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import BackendError, ExtractionError
-
-
-class VLMResponseError(ExtractionError):
-    """The VLM answered neither `start frame: i, end frame: j` (with 0 <= i < j < frames) nor `invalid`."""
-
-
-class EndpointError(EgolakeError):
-    """The chat-completions endpoint cannot be reached or fails (HTTP error, timeout, malformed JSON). Not a
-    per-clip failure: it stops the unit, so that `rerun-failed` retries it once the endpoint is back."""
 
 
 @dataclass

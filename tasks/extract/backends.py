@@ -10,13 +10,13 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from tasks.errors import BackendError
 from tasks.extract.action import NarrationBoundsParams, OpenAIBoundsParams
 from tasks.extract.camera_motion import CameraMotion, ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion
 from tasks.extract.clip import ClipInput
 from tasks.extract.cotracker import CoTrackerParams
 from tasks.extract.depth import SensorDepth
 from tasks.extract.depth_anything import DepthAnythingParams
-from tasks.extract.errors import BackendError
 from tasks.extract.grounded_sam import GroundedSamParams
 from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
 from tasks.extract.track import KLTParams, KLTTracker, Tracks

@@ -10,11 +10,11 @@ import numpy as np
 import open3d as o3d
 
 from tasks.camera.pinhole import Intrinsics, backproject, sample_depth
+from tasks.errors import MissingInputError, RegistrationError
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import MissingInputError, RegistrationError
-from tasks.geometry import transform_points
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.track import Tracks
+from tasks.geometry import transform_points
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import dataclasses
 import typing
 
+from tasks.errors import BackendError
 from tasks.extract.backends import ExtractConfig
-from tasks.extract.errors import BackendError
 
 
 def _build(cls, values: dict, where: str):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tasks.extract.errors import BackendError
+from tasks.errors import BackendError
 from tasks.extract.track import Tracks
 
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tasks.errors import MissingInputError
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import MissingInputError
 
 
 class SensorDepth:

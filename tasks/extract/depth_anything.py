@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tasks.errors import BackendError
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import BackendError
 
 
 @dataclass(frozen=True)

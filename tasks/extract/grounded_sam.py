@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tasks.errors import BackendError, EmptyMaskError
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import BackendError, EmptyMaskError
 
 
 @dataclass(frozen=True)

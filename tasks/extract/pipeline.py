@@ -14,13 +14,13 @@ import cv2
 import numpy as np
 
 from tasks.camera.pinhole import backproject, project, sample_depth
+from tasks.errors import EmptyMaskError, RotationFitError, TooFewTrackedPointsError
 from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import EmptyMaskError, RotationFitError, TooFewTrackedPointsError
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.segment import disk
-from tasks.geometry import quaternion_xyzw, rigid, transform_points
 from tasks.extract.track import Tracks, grid_points
+from tasks.geometry import quaternion_xyzw, rigid, transform_points
 
 EXTRACTOR_VERSION = "egolake-egoscaler/0.1"
 

@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 
 from tasks.camera.pinhole import Intrinsics, backproject, project, sample_depth
+from tasks.errors import MissingInputError
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import MissingInputError
 from tasks.extract.rotate import RobustFit, robust_kabsch
 
 

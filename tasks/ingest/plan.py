@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 from egolake.ids import shard_of
 from egolake.lake import Lake
 
-STAGE = "extract"
+# the ledger's stage names of ingest: listing a dataset's candidates, and extracting a unit's clips and trajectories
+PLAN_STAGE = "plan"
+EXTRACT_STAGE = "extract"
 
 
 @dataclass(frozen=True)
@@ -39,8 +41,8 @@ def part_key(video_ids) -> str:
 
 def plan_units(lake: Lake, dataset: str, videos: dict[str, str], num_shards: int) -> list[Unit]:
     """Units to run so that every video of `videos` (id -> fingerprint) is committed at its fingerprint."""
-    latest = {k: m for k, m in lake.latest_attempts(STAGE).items() if m["dataset"] == dataset}
-    committed = {k: m for k, m in lake.committed(STAGE).items() if m["dataset"] == dataset}
+    latest = {k: m for k, m in lake.latest_attempts(EXTRACT_STAGE).items() if m["dataset"] == dataset}
+    committed = {k: m for k, m in lake.committed(EXTRACT_STAGE).items() if m["dataset"] == dataset}
     owner: dict[str, tuple] = {}  # video -> unit key that last processed it
     for units in (latest, committed):  # a committed unit wins over a later failed attempt of another part
         for key, m in units.items():
@@ -67,14 +69,14 @@ def plan_units(lake: Lake, dataset: str, videos: dict[str, str], num_shards: int
                           "changed" if status == "succeeded" else "failed", latest[key]["attempt"]))
     for shard, members in sorted(fresh.items()):
         part = part_key(members)
-        seen = latest.get((STAGE, dataset, shard, part))
+        seen = latest.get((EXTRACT_STAGE, dataset, shard, part))
         units.append(Unit(dataset, shard, part, {v: videos[v] for v in sorted(members)}, "new",
                           seen["attempt"] if seen else 0))
     return sorted(units, key=lambda u: (u.shard, u.part))
 
 
 # the stages whose units rerun-failed redoes (planning, extraction, curation)
-RERUN_STAGES = ("plan", STAGE, "curate")
+RERUN_STAGES = (PLAN_STAGE, EXTRACT_STAGE, "curate")
 
 
 def failed_units(lake: Lake, run_id: str | None = None, dataset: str | None = None) -> list[dict]:

@@ -11,10 +11,7 @@ from egolake.lake import Lake
 from schemas import from_rows
 from tasks.adapters import list_candidates
 from tasks.adapters.base import VideoSource
-from tasks.ingest.plan import STAGE as EXTRACT_STAGE
-from tasks.ingest.plan import Unit, failed_units, plan_units
-
-PLAN_STAGE = "plan"
+from tasks.ingest.plan import EXTRACT_STAGE, PLAN_STAGE, Unit, failed_units, plan_units
 
 
 @dataclass

@@ -15,13 +15,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tasks.adapters.base import HAND_ID
 from tasks.scene.tabletop import HAND_BODY, HEAD_BODY, HEAD_CAMERA, SceneConfig, scene_xml
 from tasks.scene.assets import body_name
 from tasks.synth.geometry import mat_to_quat
 from tasks.synth.motion import Motion
 from tasks.synth.plan import VideoPlan
-
-HAND_ID = 255
 
 
 @dataclass

@@ -10,9 +10,9 @@ import numpy as np
 import pandas as pd
 
 from tasks.camera import fisheye624
+from tasks.geometry import quaternion_xyzw_to_matrix
 from tasks.synth.cameras import ARIA_RGB_PARAMS_2880, ARIA_T_DEVICE_RGB
 from tasks.synth.frames import FrameTruth
-from tasks.geometry import quaternion_xyzw_to_matrix
 from tasks.synth.geometry import mat_to_quat
 from tasks.synth.motion import Motion
 from tasks.synth.plan import VideoPlan

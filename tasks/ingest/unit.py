@@ -1,4 +1,4 @@
-"""The extraction stage over the lake: one commit unit (dataset, shard, part) = its clips (bronze) and their
+"""One ingest unit's extraction and commit: one commit unit (dataset, shard, part) = its clips (bronze) and their
 trajectories (silver), written in one attempt so that the two tables never disagree.
 
 Per video: open once, decode each clip's window only, undistort Aria fisheye frames (and the sensor depth and masks
@@ -19,20 +19,16 @@ import numpy as np
 from egolake.errors import InputError, LakeError
 from egolake.lake import Lake
 from schemas import from_rows
-from tasks.adapters.base import VideoSource, require_inside
+from tasks.adapters.base import HAND_ID, VideoSource, require_inside
 from tasks.camera.pinhole import Intrinsics
 from tasks.camera.undistort import Undistorter
+from tasks.errors import ExtractionError, InvalidActionError
 from tasks.extract.action import ActionWindow, build_action, trim_clip
 from tasks.extract.backends import Backends, ExtractConfig, build_backends
 from tasks.extract.clip import ClipInput
-from tasks.extract.errors import ExtractionError
 from tasks.extract.pipeline import extract, failed_row
-from tasks.ingest.plan import STAGE, Unit
+from tasks.ingest.plan import EXTRACT_STAGE, Unit
 from tasks.video.decode import VideoWindows, open_video
-
-
-class InvalidActionError(ExtractionError):
-    """Stage 1 judged the candidate not an object interaction (the original's `invalid` answer)."""
 
 
 @dataclass(frozen=True)
@@ -43,9 +39,6 @@ class IngestConfig:
     @property
     def version(self) -> str:
         return f"{self.extract.fingerprint()}-fps{self.target_fps:g}"
-
-
-HAND_ID = 255  # the synthetic corpus's instance id of the hand (docs/synthetic-corpus.md)
 
 
 def _read_stack(root: Path, directory: Path, indices: np.ndarray, flags: int, record: str) -> np.ndarray:
@@ -174,8 +167,8 @@ def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, Vi
 
     Under the unit's lease: when a concurrent run attempted the unit after this one planned it, that attempt
     decides, and this run does not do the work again (it is `skipped`, or fails naming the other run's error)."""
-    with lake.lease(STAGE, unit.dataset, unit.shard, unit.part, run_id=run_id) as lease:
-        latest = lake.latest_attempt(STAGE, unit.dataset, unit.shard, unit.part)
+    with lake.lease(EXTRACT_STAGE, unit.dataset, unit.shard, unit.part, run_id=run_id) as lease:
+        latest = lake.latest_attempt(EXTRACT_STAGE, unit.dataset, unit.shard, unit.part)
         if latest is not None and latest["attempt"] > unit.after:
             if latest["status"] != "succeeded":
                 raise LakeError(f"{unit.dataset} shard {unit.shard} part {unit.part}: attempt {latest['attempt']} "
@@ -197,7 +190,7 @@ def _extract_leased(lake, lease, unit, clips, videos, config, run_id, flow_run_i
     backends_for = _backend_chooser(config.extract)
     action = build_action(config.extract)
     unit_clips = [c for c in clips if c["video_id"] in unit.videos]
-    with lake.attempt(stage=STAGE, dataset=unit.dataset, shard=unit.shard, part=unit.part, run_id=run_id,
+    with lake.attempt(stage=EXTRACT_STAGE, dataset=unit.dataset, shard=unit.shard, part=unit.part, run_id=run_id,
                       flow_run_id=flow_run_id, rows_in=len(unit_clips), input_fingerprint=unit.fingerprint,
                       params_version=config.version, videos=unit.videos, lease=lease) as att:
         clip_rows, traj_rows = [], []
