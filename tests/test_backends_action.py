@@ -164,6 +164,28 @@ def test_openai_configuration_errors(monkeypatch):
         build_action(ExtractConfig(action="gpt"))
 
 
+def test_a_backend_that_cannot_be_built_is_a_failed_unit_in_the_ledger_that_rerun_failed_sees(lake, monkeypatch):
+    """The backends are built inside the unit's ledger attempt: `openai` without base_url fails the attempt with
+    its error (what `egolake shards --status failed` shows), and the unit is what `rerun-failed` redoes."""
+    from tasks.ingest.plan import EXTRACT_STAGE, Unit, failed_units
+    from tasks.ingest.stage import rerun_items
+    from tasks.ingest.unit import IngestConfig, extract_unit
+
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    config = IngestConfig(extract=ExtractConfig(action="openai", camera_motion="auto"))
+    unit = Unit("ego4d", 0, "p1", {"v1": "fp1"})
+    run_id = lake.start_run("ingest", {"sources": {"ego4d": "/data/ego4d"}})
+    with pytest.raises(BackendError, match=r"needs openai\.base_url"):
+        extract_unit(lake, unit, [], {}, config, run_id)
+    row = lake.latest_attempt(EXTRACT_STAGE, "ego4d", 0, "p1")
+    assert (row["status"], row["run_id"], row["error_type"]) == ("failed", run_id, "BackendError")
+    assert row["error_message"].startswith("action backend 'openai' needs openai.base_url (or $OPENAI_BASE_URL)")
+    assert [(m["stage"], m["shard"], m["part"]) for m in failed_units(lake)] == [(EXTRACT_STAGE, 0, "p1")]
+    (item,) = rerun_items(lake)
+    assert (item.stage, item.dataset, item.part, item.videos, item.source) == (
+        EXTRACT_STAGE, "ego4d", "p1", {"v1": "fp1"}, "/data/ego4d")
+
+
 @pytest.mark.parametrize("text, expected", [
     ("start frame: 1, end frame: 3", (1, 3)), ("Start Frame: 0, End Frame: 7.", (0, 7)),
     ("start frame:2,end frame:4", (2, 4)), ("Answer: start frame 3 and end frame 6", (3, 6)),

@@ -163,7 +163,8 @@ def _backend_chooser(extract_config: ExtractConfig):
 
 def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, VideoSource], config: IngestConfig,
                  run_id: str, flow_run_id: str | None = None, estimate_intrinsics=None, camera_poses=None) -> dict:
-    """Run and commit one unit; raises (after recording the failed attempt) when an input is unreadable.
+    """Run and commit one unit; raises (after recording the failed attempt) when an input is unreadable or a
+    backend cannot be built.
 
     Under the unit's lease: when a concurrent run attempted the unit after this one planned it, that attempt
     decides, and this run does not do the work again (it is `skipped`, or fails naming the other run's error)."""
@@ -187,12 +188,15 @@ def _extract_leased(lake, lease, unit, clips, videos, config, run_id, flow_run_i
     from tasks.ingest.poses import camera_poses as dataset_camera_poses
 
     estimate_intrinsics = estimate_intrinsics or estimate_video_intrinsics
-    backends_for = _backend_chooser(config.extract)
-    action = build_action(config.extract)
     unit_clips = [c for c in clips if c["video_id"] in unit.videos]
     with lake.attempt(stage=EXTRACT_STAGE, dataset=unit.dataset, shard=unit.shard, part=unit.part, run_id=run_id,
                       flow_run_id=flow_run_id, rows_in=len(unit_clips), input_fingerprint=unit.fingerprint,
                       params_version=config.version, videos=unit.videos, lease=lease) as att:
+        # built inside the attempt: a backend that cannot be built (an unknown name, missing weights, `openai`
+        # without an endpoint) is the unit's recorded failure, which rerun-failed retries once the config is fixed
+        with att.timing("backends"):
+            backends_for = _backend_chooser(config.extract)
+            action = build_action(config.extract)
         clip_rows, traj_rows = [], []
         with att.timing("extract"):
             for video_id in sorted(unit.videos):
