@@ -1,4 +1,4 @@
-"""Extraction speed on synthetic clips (tasks/extract/toy_scene.py): seconds per stage per clip, clips/s and
+"""Extraction speed on synthetic clips (tests/toy_scene.py): seconds per stage per clip, clips/s and
 frames/s per stage and in total, and the ratio of extraction time to decode-only time of the same frames
 (encoded once as MP4 and decoded with OpenCV, as an adapter would), plus the accuracy against the known
 trajectory so that a faster setting is never read without its cost.
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -16,10 +17,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tasks.extract import ExtractConfig, build_backends, extract
-from tasks.extract.segment import MotionSegmenter
-from tasks.extract.toy_scene import make_clip
-from tasks.geometry import rotation_angle_deg
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # tests/toy_scene.py, the tests' clips
+
+from tasks.extract import ExtractConfig, build_backends, extract  # noqa: E402
+from tasks.extract.segment import MotionSegmenter  # noqa: E402
+from tasks.geometry import rotation_angle_deg  # noqa: E402
+from toy_scene import make_clip  # noqa: E402
 
 STAGES = ("depth", "segment", "track", "register", "rotate")
 

@@ -10,11 +10,15 @@ import shutil
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import pandas as pd
 
-from egolake import catalog, sample_rows
-from egolake.lake import Lake
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # tests/sample_rows.py, the tests' rows
+
+import sample_rows  # noqa: E402
+from egolake import catalog  # noqa: E402
+from egolake.lake import Lake  # noqa: E402
 
 # The pandas twin of each statistics query over episodes (same grouping, same output), for the ratio.
 PANDAS_TWINS = {

@@ -14,7 +14,7 @@ from tasks.errors import BackendError, EndpointError, ExtractionError, VLMRespon
 from tasks.extract import ExtractConfig
 from tasks.extract.action import (ActionWindow, Bounds, NarrationBoundsParams, OpenAIBoundsParams, build_action,
                                   motion_energy, parse_answer, sample_times, trim_clip, trim_to_motion)
-from tasks.extract.toy_scene import make_clip, smooth_texture
+from toy_scene import make_clip, smooth_texture
 
 FPS = 20.0
 

@@ -1,4 +1,5 @@
 """Extraction configuration from plain data (flow parameters, JSON files), the learned backends' sections included."""
+import dataclasses
 import json
 
 import pytest
@@ -6,7 +7,12 @@ import pytest
 from tasks.errors import BackendError
 from tasks.extract import ExtractConfig
 from tasks.extract.backends import FACTORIES
-from tasks.extract.config_io import config_dict, extract_config
+from tasks.extract.config_io import extract_config
+
+
+def config_dict(config: ExtractConfig) -> dict:
+    """The inverse of `extract_config`: plain data that it turns back into an equal config."""
+    return dataclasses.asdict(config)
 
 
 def test_every_backend_of_the_design_is_registered():

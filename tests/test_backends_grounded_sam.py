@@ -11,7 +11,7 @@ import pytest  # noqa: E402
 from tasks.errors import BackendError, EmptyMaskError  # noqa: E402
 from tasks.extract import ExtractConfig, build_backends  # noqa: E402
 from tasks.extract.grounded_sam import GroundedSamParams, grounding_prompt  # noqa: E402
-from tasks.extract.toy_scene import make_clip  # noqa: E402
+from toy_scene import make_clip  # noqa: E402
 
 VOCAB = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "a", "the", "cup", "box", "knife", "bowl", "carrot",
          "onion", "pot", "cutting", "board"]

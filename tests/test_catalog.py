@@ -9,7 +9,9 @@ import duckdb
 import pyarrow.parquet as pq
 import pytest
 
-from egolake import catalog, sample_rows
+import sample_rows
+
+from egolake import catalog
 from egolake.cli import main
 from schemas import TABLES
 

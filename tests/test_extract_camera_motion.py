@@ -4,9 +4,9 @@ import pytest
 from tasks.extract.camera_motion import (ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion, colored_icp,
                                          point_cloud)
 from tasks.errors import MissingInputError, RegistrationError
-from tasks.extract.toy_scene import make_clip
 from tasks.extract.track import Tracks
 from tasks.geometry import rotation_angle_deg
+from toy_scene import make_clip
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 from tasks.errors import BackendError
 from tasks.extract import ExtractConfig, build_backends
 from tasks.extract.depth_anything import DepthAnythingParams
-from tasks.extract.toy_scene import make_clip
+from toy_scene import make_clip
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ from tasks.errors import EmptyMaskError, TooFewTrackedPointsError
 from tasks.extract import ExtractConfig, build_backends, extract
 from tasks.extract.backends import PipelineParams
 from tasks.extract.segment import MotionEvidence, MotionSegmenter, MotionSegmenterParams, independent_motion
-from tasks.extract.toy_scene import make_clip, smooth_texture
 from tasks.geometry import rotation_angle_deg
+from toy_scene import make_clip, smooth_texture
 
 
 @pytest.fixture(scope="module")

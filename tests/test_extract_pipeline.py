@@ -8,8 +8,8 @@ from tasks.extract import ClipInput, ExtractConfig, build_backends, extract, fai
 from tasks.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
                                   TooFewTrackedPointsError)
 from tasks.extract.backends import PipelineParams
-from tasks.extract.toy_scene import make_clip
 from tasks.geometry import rotation_angle_deg
+from toy_scene import make_clip
 
 
 @pytest.fixture(scope="module")

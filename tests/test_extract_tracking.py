@@ -1,8 +1,8 @@
 import cv2
 import numpy as np
 
-from tasks.extract.toy_scene import smooth_texture
 from tasks.extract.track import KLTTracker, grid_points
+from toy_scene import smooth_texture
 
 
 def _translated_frames(shift_per_frame, num_frames=6, size=(120, 160)):

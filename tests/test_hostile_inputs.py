@@ -16,7 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from egolake import catalog, sample_rows
+import sample_rows
+
+from egolake import catalog
 from egolake.cli import main
 from egolake.errors import InputError, UnsafePathError
 from egolake.lake import Lake

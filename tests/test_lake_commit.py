@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from egolake import sample_rows
+import sample_rows
 from egolake.lake import Lake
 
 

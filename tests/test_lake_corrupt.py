@@ -1,7 +1,9 @@
 """A corrupt Parquet file in the lake gives an error that names the file, through the lake and the catalog."""
 import pytest
 
-from egolake import catalog, sample_rows
+import sample_rows
+
+from egolake import catalog
 from egolake.errors import LakeError
 
 

@@ -3,6 +3,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 from egolake import catalog
 from egolake.lake import Lake
@@ -10,7 +11,8 @@ from egolake.lake import Lake
 WRITER = textwrap.dedent(
     """
     import sys, time
-    from egolake import sample_rows
+    sys.path.insert(0, TESTS)  # tests/: sample_rows
+    import sample_rows
     from egolake.lake import Lake
     lake = Lake(sys.argv[1])
     with lake.attempt(stage="curate", dataset="ego4d", shard=3, run_id="doomed", rows_in=50) as att:
@@ -19,7 +21,7 @@ WRITER = textwrap.dedent(
         print("written", flush=True)
         time.sleep(60)
     """
-)
+).replace("TESTS", repr(str(Path(__file__).parent)))
 
 
 def test_sigkill_mid_shard_leaves_nothing_visible_and_rerun_commits_once(tmp_path):
@@ -37,7 +39,7 @@ def test_sigkill_mid_shard_leaves_nothing_visible_and_rerun_commits_once(tmp_pat
     with catalog.connect(lake) as con:
         assert con.execute("SELECT count(*) FROM episodes").fetchone()[0] == 0
 
-    from egolake import sample_rows
+    import sample_rows
 
     with lake.attempt(stage="curate", dataset="ego4d", shard=3, run_id="rerun", rows_in=50) as att:
         att.write("episodes", sample_rows.episodes(50, dataset="ego4d", seed=1))

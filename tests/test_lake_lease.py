@@ -15,21 +15,22 @@ from pathlib import Path
 
 import pytest
 
-from egolake import sample_rows
+import sample_rows
 from egolake.errors import LakeError
 from egolake.lake import LEASES_DIR, Lake
 
 WRITERS = textwrap.dedent(
     """
     import sys
-    from egolake import sample_rows
+    sys.path.insert(0, TESTS)  # tests/: sample_rows
+    import sample_rows
     from egolake.lake import Lake
     lake, name = Lake(sys.argv[1]), sys.argv[2]
     for i in range(6):  # every process writes other parts of the same shard: only the numbering is shared
         with lake.attempt(stage="curate", dataset="ego4d", shard=0, part=f"{name}{i}", run_id=name) as att:
             att.write("episodes", sample_rows.episodes(2, dataset="ego4d", seed=i, start=10 * i))
     """
-)
+).replace("TESTS", repr(str(Path(__file__).parent)))
 
 HOLDER = textwrap.dedent(
     """

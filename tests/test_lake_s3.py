@@ -3,7 +3,9 @@ import socket
 
 import pytest
 
-from egolake import catalog, sample_rows
+import sample_rows
+
+from egolake import catalog
 from egolake.lake import Lake
 
 CREDENTIALS = {"key": "testing", "secret": "testing"}

@@ -8,7 +8,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from egolake import catalog, sample_rows
+import sample_rows
+
+from egolake import catalog
 from egolake.cli import main
 from egolake.errors import LakeError
 from egolake.lake import Lake

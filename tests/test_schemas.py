@@ -2,7 +2,7 @@
 import pyarrow as pa
 import pytest
 
-from egolake import sample_rows
+import sample_rows
 from egolake.errors import SchemaError
 from schemas import SCHEMA_VERSION, TABLES, from_rows, validate
 

@@ -38,8 +38,3 @@ def _build(cls, values: dict, where: str):
 
 def extract_config(values: dict | None = None) -> ExtractConfig:
     return _build(ExtractConfig, dict(values or {}), "")
-
-
-def config_dict(config: ExtractConfig) -> dict:
-    """The inverse: plain data that `extract_config` turns back into an equal config."""
-    return dataclasses.asdict(config)
