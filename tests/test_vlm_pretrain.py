@@ -15,7 +15,7 @@ from tasks.policy import checkpoint as ckpt_io
 from tasks.policy.model import VLM_RECORD, load_vlm
 from tasks.policy.train import TrainConfig, train
 from tasks.scene.assets import ALL_OBJECTS
-from tasks.vlm.pretrain import VisionPretrainConfig, pretrain_vision
+from tasks.vlm.pretrain import VisionPretrainConfig, grounding_targets, pretrain_vision
 from tasks.vlm.scene_views import BACKGROUND, CLASSES, ROBOT, _Segmenter, patch_labels
 
 
@@ -57,11 +57,13 @@ def tiny_vlm(tmp_path_factory):
 
 def test_pretraining_learns_the_views_and_saves_a_loadable_vlm(tiny_vlm):
     out, result = tiny_vlm
-    assert result.episodes == 4 and result.views > 50  # both cameras every 2 steps of four expert episodes
-    (_, first_class, first_position), (_, last_class, last_position) = result.val_loss[0], result.val_loss[-1]
+    assert result.episodes == 4 and result.views > 25  # moments every 2 steps of four expert episodes
+    (_, first_class, first_position, first_grounding), (_, last_class, last_position, last_grounding) = (
+        result.val_loss[0], result.val_loss[-1])
     assert last_class < 0.5 * first_class  # from a random tower's guess towards the labels' own entropy
     assert last_class > result.label_entropy - 1e-6
     assert last_position < first_position and result.position_rms < 0.5
+    assert last_grounding < first_grounding
     assert not (out.parent / "tiny-vlm.partial").exists()
     record = json.loads((out / VLM_RECORD).read_text())
     assert record["tokenizer"] == "bytes" and record["classes"] == list(CLASSES)
@@ -70,6 +72,18 @@ def test_pretraining_learns_the_views_and_saves_a_loadable_vlm(tiny_vlm):
     assert vlm.config.vision_config.image_size == 32  # the tiny preset's tower
     with pytest.raises(Exception, match="exists"):
         pretrain_vision(VisionPretrainConfig(preset="tiny", episodes_per_task=1, steps=1), out)
+
+
+def test_grounding_targets_are_where_the_named_objects_show():
+    labels = torch.zeros(1, 2, 4, 3, len(CLASSES))  # one moment, two cameras, 2x2 patches
+    carrot, pot = CLASSES.index("carrot"), CLASSES.index("pot")
+    labels[0, 0, 1, :, carrot] = torch.tensor([0.5, 0.2, -0.4])  # camera 0: the carrot in patch 1 only
+    labels[0, 0, 3, :, carrot] = torch.tensor([0.5, 0.6, 0.0])  # and patch 3, equally
+    labels[0, 1, 2, :, pot] = torch.tensor([1.0, -0.5, 0.5])  # camera 1 sees only the pot
+    xy, visible = grounding_targets(labels, torch.tensor([[carrot, pot]]))
+    assert visible.tolist() == [[[True, False], [False, True]]]
+    np.testing.assert_allclose(xy[0, 0, 0], [0.4, -0.2])  # the share-weighted mean of the two patches
+    np.testing.assert_allclose(xy[0, 1, 1], [-0.5, 0.5])
 
 
 def test_a_new_expert_trains_on_the_frozen_vlm(tiny_vlm, tmp_path):

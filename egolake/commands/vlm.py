@@ -38,10 +38,11 @@ def run(args) -> int:
             progress.update(bars[phase], completed=done)
 
         result = pretrain_vision(cfg, args.out, on_progress)
-    first, last = result.val_loss[0][1], result.val_loss[-1][1]
-    print(f"{result.views} views of {result.episodes} episodes rendered in {result.render_s:.0f} s; trained "
-          f"{cfg.steps} steps in {result.train_s:.0f} s: held-out class loss {first:.3f} -> {last:.3f} (floor "
-          f"{result.label_entropy:.3f}), object patches classified right {result.object_accuracy:.1%}, pixel "
-          f"positions within {result.position_rms:.3f} (RMS, image half-widths)")
+    (_, first, _, first_grounding), (_, last, _, last_grounding) = result.val_loss[0], result.val_loss[-1]
+    print(f"{result.views} moments (both cameras) of {result.episodes} episodes rendered in {result.render_s:.0f} s; "
+          f"trained {cfg.steps} steps in {result.train_s:.0f} s. Held out: class loss {first:.3f} -> {last:.3f} "
+          f"(floor {result.label_entropy:.3f}), object patches classified right {result.object_accuracy:.1%}, pixel "
+          f"positions within {result.position_rms:.3f} (RMS, image half-widths), grounding loss "
+          f"{first_grounding:.3f} -> {last_grounding:.3f}")
     print(f"saved {result.out}: use it with --vlm {result.out}")
     return 0

@@ -1,14 +1,17 @@
-"""The sim-pretrained VLM: a preset's PaliGemma whose vision tower and projector learned to see the evaluation scenes,
-saved as a local folder that `--vlm PATH` loads and keeps frozen, as the paper keeps PaliGemma frozen.
+"""The sim-pretrained VLM: a preset's PaliGemma that learned to see the evaluation scenes and to find the objects an
+instruction names, saved as a local folder that `--vlm PATH` loads and keeps frozen, as the paper keeps PaliGemma
+frozen.
 
-Why: the paper's VLM comes pre-trained; none can be downloaded here, and a random-initialized one's frozen image
-features carry too little for the action expert to find an object (docs/policy.md). Training the tower along
-with the expert (`--train-vision`) learns vision from a few thousand demo frames, slowly, and changes what the
-mixtures being compared pre-train. This stand-in pre-trains the tower once, on labelled renders of the scenes
-(tasks/vlm/scene_views.py): for every image token, a linear head predicts each class's share of its patch (soft
-cross-entropy) and the mean image position of that class's pixels in it (squared error, weighted by the share). The
-head is dropped; the LM stays as initialized (the prompt's tokens reach the expert through
-it as they do through a random one). Every mixture then post-trains its expert on the same frozen VLM.
+Why: the paper's VLM comes pre-trained; none can be downloaded here. A random-initialized VLM's frozen features
+carry too little for the action expert to find an object, and training its tower along with the expert
+(`--train-vision`) learns vision from a few thousand demo frames, slowly (docs/policy.md). This stand-in is trained
+once, on labelled renders of the scenes (tasks/vlm/scene_views.py), with two heads that are dropped afterwards:
+- seeing: on every image token (the projector's output), each class's share of its patch (soft cross-entropy)
+  and the mean image position of that class's pixels in it (squared error weighted by the share);
+- grounding, as PaliGemma's detection pre-training: given both cameras and the task's instruction, the LM's last
+  layer's value vector at the prompt's last token predicts where the instruction's object and target are in each
+  camera and whether they are in view. The expert attends to exactly these values (pi0's shared attention), so
+  what the VLM found is there for it to read.
 """
 from __future__ import annotations
 
@@ -16,9 +19,10 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -26,6 +30,7 @@ from egolake.errors import EgolakeError
 from tasks.evaluate.task import resolve_suite
 from tasks.policy.config import preset
 from tasks.policy.data import to_model_images
+from tasks.policy.tokenizer import make_tokenizer
 from tasks.policy.model import VLM_RECORD, Pi0
 from tasks.vlm.scene_views import BACKGROUND, CLASSES, render_views
 
@@ -46,17 +51,18 @@ class VisionPretrainConfig:
 @dataclass
 class VisionPretrainResult:
     out: str
-    views: int
+    views: int  # moments, each seen by both cameras
     episodes: int
     render_s: float
     train_s: float
-    val_loss: list[tuple[int, float, float]]  # (step, class loss, position loss) on held-out views
+    val_loss: list[tuple[int, float, float, float]]  # (step, class, position, grounding loss) on held-out moments
     label_entropy: float  # the class loss's floor: the labels' own entropy
     object_accuracy: float  # held-out patches whose majority class is an object or the robot, classified right
     position_rms: float  # held-out RMS error of the classes' mean pixel positions (image coordinates, [-1, 1])
 
 
 POSITION_WEIGHT = 10.0  # a patch's positions err by ~0.1 (a twentieth of the image) when its classes are right
+VISIBLE_SHARE = 1e-3  # an object is in view when at least this share of the image's pixels shows it
 
 
 def _soft_cross_entropy(logits: torch.Tensor, shares: torch.Tensor) -> torch.Tensor:
@@ -64,17 +70,28 @@ def _soft_cross_entropy(logits: torch.Tensor, shares: torch.Tensor) -> torch.Ten
 
 
 def _view_loss(outputs: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(class loss, position loss) of head outputs (B, T, 3C) against labels (B, T, 3, C)."""
+    """(class loss, position loss) of patch-head outputs (..., T, 3C) against labels (..., T, 3, C)."""
     classes = len(CLASSES)
-    shares, positions = labels[:, :, 0], labels[:, :, 1:]
+    shares, positions = labels[..., 0, :], labels[..., 1:, :]
     predicted = outputs[..., classes:].unflatten(-1, (2, classes))
-    position = ((predicted - positions) ** 2).sum(2) * shares
+    position = ((predicted - positions) ** 2).sum(-2) * shares
     return _soft_cross_entropy(outputs[..., :classes], shares), position.sum(-1).mean()
+
+
+def grounding_targets(labels: torch.Tensor, objects: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each named object is in each camera: labels (N, cameras, T, 3, C), objects (N, K) class indices ->
+    positions (N, K, cameras, 2) (the mean image position of its pixels) and in-view flags (N, K, cameras)."""
+    picked = torch.gather(labels, 4, objects[:, None, None, None, :].expand(*labels.shape[:4], objects.shape[1]))
+    share = picked[:, :, :, 0]  # (N, cameras, T, K)
+    total = share.sum(2)  # the object's share of the whole image, times the number of patches
+    position = (picked[:, :, :, 1:] * share[:, :, :, None]).sum(2) / total[:, :, None].clamp(min=1e-9)
+    visible = total / labels.shape[2] >= VISIBLE_SHARE
+    return position.permute(0, 3, 1, 2), visible.permute(0, 2, 1)
 
 
 def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
                     on_progress: Callable[[str, int, int], None] | None = None) -> VisionPretrainResult:
-    """Render the views, train the tower on them, save the VLM under `out` (which must not exist)."""
+    """Render the views, train the VLM on them, save it under `out` (which must not exist)."""
     out = Path(out)
     if out.exists():
         raise EgolakeError(f"{out} exists; choose a new --out folder")
@@ -93,17 +110,26 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
 
     views = render_views(tasks, cfg.episodes_per_task, cfg.seed, policy.vision.image_size, grid, one_episode)
     render_s = time.perf_counter() - start
-    images = torch.from_numpy(to_model_images(views.images))
+    images = torch.from_numpy(to_model_images(views.images))  # (N, cameras, 3, S, S)
     labels = torch.from_numpy(views.labels)
+    tokenizer = make_tokenizer(policy.tokenizer, policy.max_tokens)
+    prompts = [tokenizer.encode(task.instruction) for task in views.tasks]
+    tokens = torch.from_numpy(np.stack([prompts[i][0] for i in views.task_index]))
+    token_mask = torch.from_numpy(np.stack([prompts[i][1] for i in views.task_index]))
+    objects = torch.tensor([[CLASSES.index(views.tasks[i].food), CLASSES.index(views.tasks[i].container)]
+                            for i in views.task_index])
+    target_xy, target_visible = grounding_targets(labels, objects)
 
     generator = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
-    model = Pi0(policy)
-    tower, projector = model.vlm.model.vision_tower, model.vlm.model.multi_modal_projector
-    head = torch.nn.Linear(policy.lm.width, 3 * len(CLASSES))  # per class: share logit, mean x, mean y
-    trained = [*tower.parameters(), *projector.parameters(), *head.parameters()]
-    for parameter in trained:
-        parameter.requires_grad_(True)
+    model = Pi0(replace(policy, train_vision=True))  # its prefix (prefix_cache) then runs with gradients in training
+    model.vlm.requires_grad_(True)
+    cameras = images.shape[1]
+    patch_head = torch.nn.Linear(policy.lm.width, 3 * len(CLASSES))  # per class: share logit, mean x, mean y
+    kv_width = policy.lm.num_kv_heads * policy.lm.head_dim
+    outputs_per_object = cameras * 3  # per camera: x, y, in-view logit
+    grounding_head = torch.nn.Linear(kv_width, objects.shape[1] * outputs_per_object)
+    trained = [*model.vlm.parameters(), *patch_head.parameters(), *grounding_head.parameters()]
     optimizer = torch.optim.AdamW(trained, lr=cfg.lr, weight_decay=1e-4)
     order = torch.randperm(len(images), generator=generator)
     split = max(1, int(len(order) * VALIDATION_SHARE))
@@ -111,39 +137,53 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     if len(train_rows) == 0:
         raise EgolakeError(f"{len(images)} views are too few to train on; raise --episodes-per-task")
 
-    def outputs(rows: torch.Tensor) -> torch.Tensor:
-        return head(projector(tower(pixel_values=images[rows]).last_hidden_state))
+    def losses(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(class, position, grounding) losses of the moments `rows`."""
+        b = len(rows)
+        features = model.vlm.model.vision_tower(pixel_values=images[rows].flatten(0, 1)).last_hidden_state
+        class_loss, position_loss = _view_loss(patch_head(model.vlm.model.multi_modal_projector(features)),
+                                               labels[rows].flatten(0, 1))
+        kv, valid = model.prefix_cache(images[rows], torch.ones(b, cameras, dtype=torch.bool), tokens[rows],
+                                       token_mask[rows])
+        last_token = valid.long().cumsum(1).argmax(1)  # the prompt's last real token
+        values = kv[-1][1].transpose(1, 2).flatten(2)[torch.arange(b), last_token]  # (B, kv heads * head dim)
+        out = grounding_head(values).unflatten(-1, (objects.shape[1], cameras, 3))
+        visible = target_visible[rows]
+        xy_error = ((out[..., :2] - target_xy[rows]) ** 2).sum(-1)
+        grounding = ((xy_error * visible).sum() / visible.sum().clamp(min=1)
+                     + F.binary_cross_entropy_with_logits(out[..., 2], visible.float()))
+        return class_loss, position_loss, grounding
 
-    val_loss: list[tuple[int, float, float]] = []
+    val_loss: list[tuple[int, float, float, float]] = []
 
     def validate(step: int) -> None:
-        tower.eval()
+        model.eval()
         with torch.no_grad():
-            class_loss, position_loss = _view_loss(outputs(held_out), labels[held_out])
-        tower.train()
-        val_loss.append((step, float(class_loss), float(position_loss)))
+            val_loss.append((step, *(float(x) for x in losses(held_out))))
 
     start = time.perf_counter()
-    tower.train()
     validate(0)
     for step in range(1, cfg.steps + 1):
         rows = train_rows[torch.randint(len(train_rows), (cfg.batch,), generator=generator)]
-        class_loss, position_loss = _view_loss(outputs(rows), labels[rows])
+        model.train()
+        class_loss, position_loss, grounding = losses(rows)
         optimizer.zero_grad(set_to_none=True)
-        (class_loss + POSITION_WEIGHT * position_loss).backward()
+        (class_loss + POSITION_WEIGHT * position_loss + grounding).backward()
         optimizer.step()
         progress("train", step, cfg.steps)
         if step % max(1, cfg.steps // 10) == 0 or step == cfg.steps:
             validate(step)
     train_s = time.perf_counter() - start
 
-    tower.eval()
+    model.eval()
     with torch.no_grad():
-        predicted = outputs(held_out)[..., : len(CLASSES)].argmax(-1)
-    shares = labels[held_out][:, :, 0]
+        features = model.vlm.model.vision_tower(pixel_values=images[held_out].flatten(0, 1)).last_hidden_state
+        predicted = patch_head(model.vlm.model.multi_modal_projector(features))[..., : len(CLASSES)].argmax(-1)
+    shares = labels[held_out].flatten(0, 1)[..., 0, :]
     majority = shares.argmax(-1)
-    objects = majority != BACKGROUND
-    accuracy = float((predicted[objects] == majority[objects]).float().mean()) if objects.any() else float("nan")
+    objects_shown = majority != BACKGROUND
+    accuracy = (float((predicted[objects_shown] == majority[objects_shown]).float().mean()) if objects_shown.any()
+                else float("nan"))
     entropy = float(-(shares * shares.clamp(min=1e-12).log()).sum(-1).mean())
     # the RMS position error over the pixels of all classes: sqrt(weighted squared error / pixels)
     position_rms = (val_loss[-1][2] / float(shares.sum(-1).mean())) ** 0.5

@@ -32,9 +32,12 @@ EVERY = 2  # steps between two views of an episode (neighbouring control steps l
 
 @dataclass
 class SceneViews:
-    images: np.ndarray  # (N, S, S, 3) uint8 at the policy's image size
-    labels: np.ndarray  # (N, G*G, 3, len(CLASSES)) float32: per patch and class, the share of its pixels and
-    # their mean x, y (image coordinates in [-1, 1]; 0 where the class is absent)
+    """N moments of expert episodes, each seen by both cameras (the policy's two image slots, in order)."""
+    images: np.ndarray  # (N, cameras, S, S, 3) uint8 at the policy's image size
+    labels: np.ndarray  # (N, cameras, G*G, 3, len(CLASSES)) float32: per patch and class, the share of its pixels
+    # and their mean x, y (image coordinates in [-1, 1]; 0 where the class is absent)
+    task_index: np.ndarray  # (N,) the moment's task in `tasks`
+    tasks: list[Task]
     episodes: int
 
 
@@ -83,8 +86,8 @@ class _Segmenter:
 
 def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_size: int, grid: int,
                  on_episode: Callable[[], None] | None = None) -> SceneViews:
-    images, labels = [], []
-    for task in tasks:
+    images, labels, task_index = [], [], []
+    for index, task in enumerate(tasks):
         env = PickPlaceEnv(task, image_size=RENDER_SIZE)
         segment = _Segmenter(env)
         for episode in range(episodes_per_task):
@@ -95,10 +98,10 @@ def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_siz
             done, step = False, 0
             while not done:
                 if step % EVERY == 0:
-                    for camera in env.cameras:
-                        frame = torch.from_numpy(observation[camera]).permute(2, 0, 1)[None].float() / 255.0
-                        images.append(resize_frames(frame, image_size)[0])
-                        labels.append(patch_labels(segment(env, camera), grid))
+                    frames = torch.from_numpy(np.stack([observation[c] for c in env.cameras])).permute(0, 3, 1, 2)
+                    images.append(resize_frames(frames.float() / 255.0, image_size))
+                    labels.append(np.stack([patch_labels(segment(env, camera), grid) for camera in env.cameras]))
+                    task_index.append(index)
                 observation, _, terminated, truncated, _ = env.step(expert.act())
                 step += 1
                 done = terminated or truncated or (expert.finished and env.score.success)
@@ -106,4 +109,5 @@ def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_siz
                 on_episode()
         segment.renderer.close()
         env.close()
-    return SceneViews(np.stack(images), np.stack(labels), episodes_per_task * len(tasks))
+    return SceneViews(np.stack(images), np.stack(labels), np.array(task_index), list(tasks),
+                      episodes_per_task * len(tasks))
