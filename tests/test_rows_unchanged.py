@@ -3,18 +3,21 @@ extract, curate, normalization statistics; Prefect-free, as the flows wire them)
 with the committed digest `tests/data/rows_digest.json`, made before the refactors of issue 12.
 
 The digest keeps each row's strings, numbers and bools as they are, and each list of floats as a few numbers
-(count, non-finite count, sum, sum of |x|, an index-weighted sum), floats compared with a relative tolerance of 1e-6: a change of
-code that changes rows fails here, naming the table, the row and the column.
+(count, non-finite count, sum, sum of |x|, an index-weighted sum), floats compared with a relative tolerance of
+1e-6: a change of code that changes rows fails here, naming the table, the row and the column.
 
 A change meant to change rows rewrites the digest (and says why in its commit):
 
-    MUJOCO_GL=egl .venv/bin/python tests/test_rows_unchanged.py --write
+    .venv/bin/python tests/test_rows_unchanged.py --write
 """
 from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 DIGEST = Path(__file__).parent / "data" / "rows_digest.json"
@@ -24,6 +27,16 @@ SEEDS = {"ego4d": 3, "egoexo4d": 4, "hdepic": 6, "nymeria": 7}
 TABLES = {"clips": ("clip_id",), "rejects": ("dataset", "file", "record", "field", "reason"),
           "trajectories": ("clip_id",), "episodes": ("episode_id",), "norm_stats": ("dataset", "feature")}
 RTOL, ATOL = 1e-6, 1e-9
+# COLMAP's estimate of a video's intrinsics differs from run to run (RANSAC, threads): the Ego4D video's is pinned to
+# the estimate the digest was made with (f, cx, cy: the entry of the COLMAP cache the unit read then)
+PINNED_INTRINSICS = {"51006a05-ddf8-461e-8e83-32f442748c05": (117.32259879706722, 96.0, 72.0)}
+
+
+def pinned_intrinsics(video):
+    from tasks.camera.pinhole import Intrinsics
+
+    f, cx, cy = PINNED_INTRINSICS[video.video_id]
+    return Intrinsics(f, f, cx, cy)
 
 
 def build_rows(out: Path) -> dict[str, list[dict]]:
@@ -44,7 +57,8 @@ def build_rows(out: Path) -> dict[str, list[dict]]:
     for dataset in SEEDS:
         plan = plan_dataset(lake, dataset, corpus / dataset, 1, "digest")
         for unit in plan.units:
-            extract_unit(lake, unit, plan.clips, plan.videos, IngestConfig(), "digest")
+            extract_unit(lake, unit, plan.clips, plan.videos, IngestConfig(), "digest",
+                         estimate_intrinsics=pinned_intrinsics)
         curate_shard(lake, dataset, 0, CurationParams(), "digest")
         publish_normalization(lake, dataset, "digest")
     root = str(out)
@@ -111,25 +125,36 @@ def differences(expected, actual, where: str = "") -> list[str]:
     return [] if expected == actual else [f"{where}: {expected!r} != {actual!r}"]
 
 
+def made_digest(out: Path, build: Path) -> dict:
+    """The digest of rows built under `build`, by a fresh Python process: the rows depend on the code only, not on
+    what other tests rendered before in this one (the synthetic generator's RGB frames are not the same bytes after
+    other renders in the same process)."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    subprocess.run([sys.executable, __file__, "--out", str(out), str(build)], check=True, env=env, timeout=600)
+    return json.loads(out.read_text())
+
+
+def _write(made: dict, path: Path) -> None:
+    path.write_text("{\n" + ",\n".join(f"{json.dumps(t)}: [\n" + ",\n".join(json.dumps(r, sort_keys=True) for r in rows)
+                                        + "\n]" for t, rows in made.items()) + "\n}\n")
+
+
 def test_the_ingest_steps_give_the_rows_of_the_digest(tmp_path):
-    rows = build_rows(tmp_path)
-    assert {d for d in SEEDS} == {r["dataset"] for r in rows["trajectories"] if r["status"] == "ok"}
-    expected = json.loads(DIGEST.read_text())
-    found = differences(expected, json.loads(json.dumps(digest(rows))))
+    made = made_digest(tmp_path / "digest.json", tmp_path / "build")
+    assert set(SEEDS) == {r["dataset"] for r in made["trajectories"] if r["status"] == "ok"}
+    found = differences(json.loads(DIGEST.read_text()), made)
     assert not found, f"{len(found)} differences from {DIGEST.name}, e.g.:\n" + "\n".join(found[:20])
 
 
 if __name__ == "__main__":
-    import os
-    import tempfile
-
-    if sys.argv[1:] != ["--write"]:
-        sys.exit(__doc__)
-    os.environ.setdefault("MUJOCO_GL", "egl")
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    with tempfile.TemporaryDirectory() as tmp:
-        made = digest(build_rows(Path(tmp)))
-    DIGEST.parent.mkdir(exist_ok=True)
-    DIGEST.write_text("{\n" + ",\n".join(f"{json.dumps(t)}: [\n" + ",\n".join(json.dumps(r, sort_keys=True) for r in rows)
-                                         + "\n]" for t, rows in made.items()) + "\n}\n")
-    print(f"wrote {DIGEST}: " + ", ".join(f"{t} {len(r)} rows" for t, r in made.items()))
+    if sys.argv[1:2] == ["--out"] and len(sys.argv) == 4:  # the test's build, in its own process
+        _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]))))), Path(sys.argv[2]))
+    elif sys.argv[1:] == ["--write"]:
+        with tempfile.TemporaryDirectory() as tmp:
+            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build")
+        DIGEST.parent.mkdir(exist_ok=True)
+        _write(made, DIGEST)
+        print(f"wrote {DIGEST}: " + ", ".join(f"{t} {len(r)} rows" for t, r in made.items()))
+    else:
+        sys.exit(__doc__)
