@@ -2,14 +2,15 @@
 four evaluation tasks, with the ego mixture taken from a synthetic corpus of the four datasets (the scene assets of
 the evaluation: the same foods and containers, the same verbs).
 
-The corpus (synth + ingest into the bench's lake) is built once under --cache and reused while its settings are
-the same; its build time is printed but not counted. The comparison then runs through the real CLI; its steps are
+The corpus (synth + ingest into the bench's lake) and the sim-pretrained VLM every mixture's expert sees frozen
+(`egolake vlm-pretrain`, the stand-in for the paper's PaliGemma) are built once under --cache and reused while their
+settings are the same; their build times are printed but not counted. The comparison then runs through the real CLI; its steps are
 cached by their inputs (a second run with one more mixture trains only that one). Printed: the corpus (kept episodes
 per dataset, build time), the wall time of the comparison and of each pre-train, post-train and evaluate run it
 started (from the lake's `runs`), the budget check, and Table II.
 
 Usage: python bench/compare_mixtures.py --cache DIR [--clips 90] [--mixtures scratch,ego,bridge,ego+bridge]
-       [--budget-min 75] [any `egolake compare` option, e.g. --posttrain-steps 1500]
+       [--budget-min 75] [--vlm DIR] [any `egolake compare` option, e.g. --posttrain-steps 3000]
 Exits non-zero when a step fails, the corpus keeps fewer than --min-episodes episodes, or the comparison runs over
 --budget-min."""
 from __future__ import annotations
@@ -29,10 +30,12 @@ from egolake.lake import Lake  # noqa: E402
 
 DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 # The settings the comparison runs unless overridden after the bench's options (later options win): the small
-# preset with its vision tower trained and shifted images, as calibrated so far (docs/experiments.md, "Calibration":
-# at these settings scratch has not yet reached the 10 % the comparison needs).
-SETTINGS = ["--preset", "small", "--pretrain-steps", "1000", "--posttrain-steps", "1000", "--demos-per-task", "25",
-              "--rollouts", "25", "--batch", "32", "--lr", "3e-4", "--train-vision", "--shift", "4"]
+# preset on the bench's sim-pretrained VLM, frozen, as calibrated so far (docs/experiments.md, "Calibration": at
+# these settings scratch has not yet reached the 10 % the comparison needs).
+SETTINGS = ["--preset", "small", "--pretrain-steps", "1000", "--posttrain-steps", "1500", "--demos-per-task", "25",
+            "--rollouts", "25", "--batch", "32", "--lr", "1e-3"]
+# the VLM of the calibration's rows: the four-task suite's scenes
+VLM_SETTINGS = ["--suite", "aloha", "--episodes-per-task", "15", "--steps", "800"]
 
 
 def build_corpus(cache: Path, clips: int, seed: int) -> tuple[Lake, float]:
@@ -52,6 +55,17 @@ def build_corpus(cache: Path, clips: int, seed: int) -> tuple[Lake, float]:
     seconds = time.perf_counter() - start
     done.write_text(json.dumps({"seconds": seconds}))
     return Lake(lake_dir), seconds
+
+
+def build_vlm(cache: Path, preset: str, seed: int) -> tuple[Path, float]:
+    """The VLM folder under the cache; (folder, build seconds, 0 when reused)."""
+    folder = cache / f"vlm-{preset}-seed{seed}-{'-'.join(a.lstrip('-') for a in VLM_SETTINGS)}"
+    if folder.is_dir():
+        return folder, 0.0
+    start = time.perf_counter()
+    if main(["vlm-pretrain", "--preset", preset, "--out", str(folder), "--seed", str(seed), *VLM_SETTINGS]):
+        raise SystemExit("vlm-pretrain failed")
+    return folder, time.perf_counter() - start
 
 
 def kept_episodes(lake: Lake) -> dict[str, int]:
@@ -74,6 +88,7 @@ def main_bench() -> int:
     p.add_argument("--min-episodes", type=int, default=200, help="kept episodes the corpus must reach")
     p.add_argument("--mixtures", default="scratch,ego,bridge,ego+bridge")
     p.add_argument("--budget-min", type=float, default=75.0)
+    p.add_argument("--vlm", type=Path, help="a VLM folder of `egolake vlm-pretrain` to use instead of the bench's own")
     args, compare_options = p.parse_known_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -85,10 +100,13 @@ def main_bench() -> int:
         print(f"the corpus keeps fewer than {args.min_episodes} episodes: raise --clips", file=sys.stderr)
         return 1
 
+    vlm, vlm_s = (args.vlm, 0.0) if args.vlm else build_vlm(args.cache, "small", args.corpus_seed)
+    print(f"VLM: {vlm} " + (f"built in {vlm_s / 60:.1f} min" if vlm_s else "reused from the cache"))
+
     since = datetime.now(timezone.utc)
     start = time.perf_counter()
     rc = main(["compare", "--lake", lake.url, "--mixtures", args.mixtures, "--out", str(args.cache / "compare"),
-               *SETTINGS, *compare_options])
+               "--vlm", str(vlm), *SETTINGS, *compare_options])
     wall_min = (time.perf_counter() - start) / 60
     print("\nruns started by this comparison:")
     for r in runs_since(lake, since):
