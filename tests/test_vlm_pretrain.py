@@ -101,3 +101,21 @@ def test_a_new_expert_trains_on_the_frozen_vlm(tiny_vlm, tmp_path):
     with pytest.raises(Exception, match="brings its own VLM"):
         train(TrainConfig(data=[str(data)], out=str(tmp_path / "again"), init=str(checkpoint.path), vlm=str(out),
                           steps=1, batch=4, workers=0))
+
+
+def test_a_broken_vlm_record_names_its_file_and_field(tiny_vlm, tmp_path):
+    import shutil
+
+    from egolake.errors import EgolakeError
+    from tasks.policy.model import saved_tokenizer
+
+    out, _ = tiny_vlm
+    broken = tmp_path / "broken-vlm"
+    shutil.copytree(out, broken)
+    (broken / VLM_RECORD).write_text('{"classes": []}')
+    with pytest.raises(EgolakeError, match=r"egolake_vlm\.json: field 'tokenizer'"):
+        saved_tokenizer(str(broken))
+    (broken / VLM_RECORD).write_text("{not json")
+    with pytest.raises(EgolakeError, match="field 'tokenizer' unreadable"):
+        saved_tokenizer(str(broken))
+    assert saved_tokenizer(str(out)) == "bytes"

@@ -243,7 +243,14 @@ VLM_RECORD = "egolake_vlm.json"  # written beside a VLM that egolake made (tasks
 def saved_tokenizer(path: str) -> str:
     """The tokenizer of a saved VLM folder: the one egolake's record names, else the PaliGemma tokenizer in it."""
     record = os.path.join(path, VLM_RECORD)
-    return json.loads(open(record).read())["tokenizer"] if os.path.isfile(record) else "vlm"
+    if not os.path.isfile(record):
+        return "vlm"
+    try:
+        with open(record) as f:
+            return str(json.load(f)["tokenizer"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise EgolakeError(f"{record}: field 'tokenizer' unreadable ({type(exc).__name__}: {exc}); remake the VLM "
+                           f"with `egolake vlm-pretrain`") from exc
 
 
 def load_vlm(path: str, dtype: torch.dtype = torch.float32) -> PaliGemmaForConditionalGeneration:
