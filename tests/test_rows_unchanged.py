@@ -6,15 +6,24 @@ The digest keeps each row's strings, numbers and bools as they are, and each lis
 (count, non-finite count, sum, sum of |x|, an index-weighted sum), floats compared with a relative tolerance of
 1e-6: a change of code that changes rows fails here, naming the table, the row and the column.
 
+The digest also keeps the SHA-256 of each dataset's corpus files. The rows are a function of those files, but the
+files are not quite a function of the seed: MuJoCo's offscreen RGB under Mesa's llvmpipe differs by a few levels at
+a few pixels in about one process in six (its JIT compiles shaders differently from run to run; depth, masks and
+annotations are exact), and H.264 spreads those pixels over later frames. So the build generates the corpus again
+(up to CORPUS_TRIES times) until its files are those the digest was made on, and fails naming the datasets whose
+files differ when they never are (a change of the generator: rewrite the digest).
+
 A change meant to change rows rewrites the digest (and says why in its commit):
 
     .venv/bin/python tests/test_rows_unchanged.py --write
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -27,6 +36,7 @@ SEEDS = {"ego4d": 3, "egoexo4d": 4, "hdepic": 6, "nymeria": 7}
 TABLES = {"clips": ("clip_id",), "rejects": ("dataset", "file", "record", "field", "reason"),
           "trajectories": ("clip_id",), "episodes": ("episode_id",), "norm_stats": ("dataset", "feature")}
 RTOL, ATOL = 1e-6, 1e-9
+CORPUS_TRIES = 6
 # COLMAP's estimate of a video's intrinsics differs from run to run (RANSAC, threads): the Ego4D video's is pinned to
 # the estimate the digest was made with (f, cx, cy: the entry of the COLMAP cache the unit read then)
 PINNED_INTRINSICS = {"51006a05-ddf8-461e-8e83-32f442748c05": (117.32259879706722, 96.0, 72.0)}
@@ -39,21 +49,50 @@ def pinned_intrinsics(video):
     return Intrinsics(f, f, cx, cy)
 
 
-def build_rows(out: Path) -> dict[str, list[dict]]:
-    """The lake rows of the digest's corpus, built under `out` (two actions of one video per dataset)."""
+def corpus_files(corpus: Path) -> list[dict]:
+    """One SHA-256 per dataset over its files (relative paths and bytes), in the digest's row form."""
+    rows = []
+    for dataset in SEEDS:
+        h = hashlib.sha256()
+        for path in sorted(p for p in (corpus / dataset).rglob("*") if p.is_file()):
+            h.update(str(path.relative_to(corpus)).encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+        rows.append({"dataset": dataset, "sha256": h.hexdigest()})
+    return rows
+
+
+def generate_corpus(corpus: Path, expected: list[dict] | None) -> list[dict]:
+    """The digest's corpus under `corpus`, generated until its files are `expected`; when None, until two
+    generations in a row agree (the common rendering)."""
+    from tasks.synth import FailureRates, generate
+
+    # readable failures at their default rates; file-level ones (which fail a whole unit) off
+    rates = FailureRates(malformed_annotation=0.0, corrupt_video=0.0)
+    made = None
+    for _ in range(CORPUS_TRIES):
+        shutil.rmtree(corpus, ignore_errors=True)
+        for dataset, seed in SEEDS.items():
+            generate(dataset, corpus, clips=2, seed=seed, rates=rates, actions_per_video=2, pinhole_size=(192, 144),
+                     fisheye_size=192, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
+        made, previous = corpus_files(corpus), made
+        if made == (previous if expected is None else expected):
+            return made
+    expected = expected or previous
+    differ = [m["dataset"] for m, e in zip(made, expected) if m != e]
+    raise AssertionError(f"the synthetic generator made other files than the digest's for {differ} in "
+                         f"{CORPUS_TRIES} tries: a change of the generator rewrites the digest (--write)")
+
+
+def build_rows(out: Path, expected_corpus: list[dict] | None) -> dict[str, list[dict]]:
+    """The lake rows of the digest's corpus, built under `out` (two actions of one video per dataset), and the
+    corpus's files as `corpus`."""
     from egolake.lake import Lake
     from tasks.curate.episodes import CurationParams
     from tasks.curate.stage import curate_shard, publish_normalization
     from tasks.ingest.stage import plan_dataset
     from tasks.ingest.unit import IngestConfig, extract_unit
-    from tasks.synth import FailureRates, generate
 
-    # readable failures at their default rates; file-level ones (which fail a whole unit) off
-    rates = FailureRates(malformed_annotation=0.0, corrupt_video=0.0)
     corpus, lake = out / "corpus", Lake(str(out / "lake"))
-    for dataset, seed in SEEDS.items():
-        generate(dataset, corpus, clips=2, seed=seed, rates=rates, actions_per_video=2, pinhole_size=(192, 144),
-                 fisheye_size=192, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
+    files = generate_corpus(corpus, expected_corpus)
     for dataset in SEEDS:
         plan = plan_dataset(lake, dataset, corpus / dataset, 1, "digest")
         for unit in plan.units:
@@ -62,9 +101,10 @@ def build_rows(out: Path) -> dict[str, list[dict]]:
         curate_shard(lake, dataset, 0, CurationParams(), "digest")
         publish_normalization(lake, dataset, "digest")
     root = str(out)
-    return {table: sorted(([_without_root(r, root) for r in lake.read_table(table).to_pylist()]),
+    rows = {table: sorted(([_without_root(r, root) for r in lake.read_table(table).to_pylist()]),
                           key=lambda r: tuple(str(r[k]) for k in keys))
             for table, keys in TABLES.items()}
+    return {"corpus": files, **rows}
 
 
 def _without_root(value, root: str):
@@ -109,7 +149,8 @@ def summary(value):
 
 
 def digest(rows: dict[str, list[dict]]) -> dict:
-    return {table: [summary(r) for r in table_rows] for table, table_rows in rows.items()}
+    return {table: table_rows if table == "corpus" else [summary(r) for r in table_rows]
+            for table, table_rows in rows.items()}
 
 
 def differences(expected, actual, where: str = "") -> list[str]:
@@ -125,12 +166,14 @@ def differences(expected, actual, where: str = "") -> list[str]:
     return [] if expected == actual else [f"{where}: {expected!r} != {actual!r}"]
 
 
-def made_digest(out: Path, build: Path) -> dict:
+def made_digest(out: Path, build: Path, expected_corpus: list[dict] | None) -> dict:
     """The digest of rows built under `build`, by a fresh Python process: the rows depend on the code only, not on
     what other tests rendered before in this one (the synthetic generator's RGB frames are not the same bytes after
     other renders in the same process)."""
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    subprocess.run([sys.executable, __file__, "--out", str(out), str(build)], check=True, env=env, timeout=600)
+    corpus = [] if expected_corpus is None else ["--corpus", json.dumps(expected_corpus)]
+    subprocess.run([sys.executable, __file__, "--out", str(out), str(build), *corpus], check=True, env=env,
+                   timeout=900)
     return json.loads(out.read_text())
 
 
@@ -140,19 +183,21 @@ def _write(made: dict, path: Path) -> None:
 
 
 def test_the_ingest_steps_give_the_rows_of_the_digest(tmp_path):
-    made = made_digest(tmp_path / "digest.json", tmp_path / "build")
+    expected = json.loads(DIGEST.read_text())
+    made = made_digest(tmp_path / "digest.json", tmp_path / "build", expected["corpus"])
     assert set(SEEDS) == {r["dataset"] for r in made["trajectories"] if r["status"] == "ok"}
-    found = differences(json.loads(DIGEST.read_text()), made)
+    found = differences(expected, made)
     assert not found, f"{len(found)} differences from {DIGEST.name}, e.g.:\n" + "\n".join(found[:20])
 
 
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    if sys.argv[1:2] == ["--out"] and len(sys.argv) == 4:  # the test's build, in its own process
-        _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]))))), Path(sys.argv[2]))
+    if sys.argv[1:2] == ["--out"] and len(sys.argv) in (4, 6):  # the test's build, in its own process
+        expected_corpus = json.loads(sys.argv[5]) if len(sys.argv) == 6 else None
+        _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]), expected_corpus)))), Path(sys.argv[2]))
     elif sys.argv[1:] == ["--write"]:
         with tempfile.TemporaryDirectory() as tmp:
-            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build")
+            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", None)
         DIGEST.parent.mkdir(exist_ok=True)
         _write(made, DIGEST)
         print(f"wrote {DIGEST}: " + ", ".join(f"{t} {len(r)} rows" for t, r in made.items()))

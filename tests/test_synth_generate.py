@@ -26,10 +26,14 @@ def test_same_seed_same_bytes_and_frames(tmp_path):
     assert annotations and all(fa[k] == fb[k] for k in annotations)
     pngs = [k for k in fa if k.suffix == ".png"]
     assert pngs and all(fa[k] == fb[k] for k in pngs)  # depth and masks
+    # RGB is the same rendering but not always the same bytes: llvmpipe's shaders differ by a few levels at a few
+    # pixels from process to process, and H.264 spreads them (37 dB seen between two such encodes; a frame and
+    # its neighbour in the video: 16-32 dB)
     (video,) = [k for k in fa if k.suffix == ".mp4"]
     with av.open(str(a.root / video)) as ca, av.open(str(b.root / video)) as cb:
         for x, y in zip(ca.decode(video=0), cb.decode(video=0), strict=True):
-            assert np.array_equal(x.to_ndarray(format="rgb24"), y.to_ndarray(format="rgb24"))
+            error = np.mean((x.to_ndarray(format="rgb24").astype(float) - y.to_ndarray(format="rgb24")) ** 2)
+            assert 10 * np.log10(255.0 ** 2 / max(error, 1e-12)) > 35.0
     for table in a.ground_truth:
         assert pq.read_table(a.ground_truth[table]).equals(pq.read_table(b.ground_truth[table]))
     c = generate("ego4d", tmp_path / "c", clips=1, seed=4, **TINY)
