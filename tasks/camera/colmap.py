@@ -1,6 +1,11 @@
 """Ego4D ships no intrinsics: estimate them per video with COLMAP (pycolmap), as the paper does, from frames
 sampled over the video; a video where COLMAP finds no initial image pair is dropped (`no_initial_pair`).
 
+COLMAP puts pixel centres at half-integers (the image spans 0..w), egolake at integers (as OpenCV): its principal
+point is moved by half a pixel on reading (`intrinsics_from_colmap`), so a centred one is (w - 1) / 2. Matching
+and its two-view RANSAC run on one thread with a fixed seed, as the mapping does: COLMAP's threads otherwise give
+another focal length from run to run.
+
 Estimates are cached per video fingerprint under EGOLAKE_CACHE (default ~/.cache/egolake), so a video is
 calibrated once however many of its clips or reruns need it. The cache file's name holds the video id, so it is
 built with `safe_join`: an id that is not one plain name, or a cache entry that is a symlink leading out of the
@@ -24,6 +29,12 @@ from tasks.errors import NoInitialPairError
 SAMPLED_FRAMES = 24
 MIN_REGISTERED, MIN_REGISTERED_FRACTION = 8, 0.5
 CAMERA_MODEL = "SIMPLE_RADIAL"  # f, cx, cy, k: consumer action cameras are mildly distorted
+
+
+def intrinsics_from_colmap(params) -> Intrinsics:
+    """Our intrinsics from COLMAP's SIMPLE_RADIAL params (f, cx, cy, k) in its pixel-corner convention."""
+    f, cx, cy, _ = (float(v) for v in params)
+    return Intrinsics(f, f, cx - 0.5, cy - 0.5)
 
 
 def _cache_dir() -> Path:
@@ -61,7 +72,12 @@ def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intri
         pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=pycolmap.ImageReaderOptions(camera_model=CAMERA_MODEL),
                                   extraction_options=extraction, device=pycolmap.Device.cpu)
-        pycolmap.match_exhaustive(database, device=pycolmap.Device.cpu)
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = 1
+        verification = pycolmap.TwoViewGeometryOptions()
+        verification.ransac.random_seed = seed
+        pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.cpu)
         options = pycolmap.IncrementalPipelineOptions()
         options.random_seed = seed
         options.num_threads = 1  # deterministic
@@ -75,10 +91,9 @@ def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intri
             # a model from a handful of views (too little parallax) has an unconstrained focal length
             raise NoInitialPairError(f"COLMAP registered only {best.num_reg_images()} of {len(frames)} sampled frames")
         camera = next(iter(best.cameras.values()))
-        f, cx, cy, k = (float(v) for v in camera.params)
-        info = {"model": CAMERA_MODEL, "params": [f, cx, cy, k], "registered": int(best.num_reg_images()),
-                "sampled": len(frames), "points": int(best.num_points3D())}
-        return Intrinsics(f, f, cx, cy), info
+        info = {"model": CAMERA_MODEL, "params": [float(v) for v in camera.params],
+                "registered": int(best.num_reg_images()), "sampled": len(frames), "points": int(best.num_points3D())}
+        return intrinsics_from_colmap(info["params"]), info
 
 
 def estimate_video_intrinsics(video) -> Intrinsics:
@@ -89,8 +104,7 @@ def estimate_video_intrinsics(video) -> Intrinsics:
         info = json.loads(cache.read_text())
         if "error" in info:
             raise NoInitialPairError(info["error"])
-        f, cx, cy, _ = info["params"]
-        return Intrinsics(f, f, cx, cy)
+        return intrinsics_from_colmap(info["params"])
     try:
         intrinsics, info = estimate_from_frames(sample_frames(video.path))
     except NoInitialPairError as exc:
