@@ -92,6 +92,12 @@ class ExtractConfig:
     narration_bounds: NarrationBoundsParams = field(default_factory=NarrationBoundsParams)
     openai: OpenAIBoundsParams = field(default_factory=OpenAIBoundsParams)
 
+    @property
+    def reads_object_masks(self) -> bool:
+        """Only the oracle segmenter reads the object masks a dataset ships (the synthetic corpus's `_masks/`):
+        with any other, no stage sees them, stage 1's motion evidence included, as on real Ego4D."""
+        return self.segmenter == "oracle"
+
     def fingerprint(self) -> str:
         """Stable hash of every setting: the ledger's parameter version."""
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]

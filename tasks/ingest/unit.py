@@ -61,10 +61,12 @@ def _instance_ids(root: Path, mask_dir: Path, object_name: str | None) -> list[i
 
 
 class VideoClips:
-    """What every clip of one video shares: the open file, the undistortion maps, the intrinsics."""
+    """What every clip of one video shares: the open file, the undistortion maps, the intrinsics. `object_masks`:
+    whether the object masks of the video's mask folder are read (the hand labels beside them are, either way)."""
 
-    def __init__(self, video: VideoSource, target_fps: float, intrinsics: Intrinsics | None = None):
-        self.video = video
+    def __init__(self, video: VideoSource, target_fps: float, intrinsics: Intrinsics | None = None,
+                 object_masks: bool = True):
+        self.video, self.object_masks = video, object_masks
         self.stride = max(1, int(round(video.fps / target_fps)))
         self.undistorter = None
         if video.camera is not None and video.camera.model == "fisheye624":
@@ -95,7 +97,7 @@ class VideoClips:
             raw_labels = _read_stack(self.video.root, self.video.mask_dir, indices, cv2.IMREAD_UNCHANGED, record)
             labels = self._pinhole(raw_labels, True)
             hands = labels == HAND_ID
-            if ids:
+            if ids and self.object_masks:
                 masks = np.isin(labels, ids)
         poses = camera_poses(self.video, indices) if camera_poses else None
         return ClipInput(clip_id=clip["clip_id"], object_name=clip["object"] or "", frames=self._pinhole(frames, False),
@@ -122,7 +124,7 @@ def extract_video(video: VideoSource, clips: list[dict], backends: Backends, act
         except ExtractionError as exc:  # the paper's rule: no intrinsics, no clips from this video
             return clips, [failed_row(SimpleNamespace(clip_id=c["clip_id"], dataset=c["dataset"]), exc, backends)
                            for c in clips]
-    shared = VideoClips(video, config.target_fps, intrinsics)
+    shared = VideoClips(video, config.target_fps, intrinsics, object_masks=backends.config.reads_object_masks)
     traj_rows, clip_rows = [], []
     with open_video(video.path, video.fps) as windows:
         for clip in sorted(clips, key=lambda c: c["t_start"]):
