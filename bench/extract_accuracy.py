@@ -34,6 +34,7 @@ from corpus_units import extract_units  # noqa: E402  (bench/, the script's fold
 from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
+from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
 from tasks.ingest import unit as ingest_unit  # noqa: E402
 from tasks.ingest.plan import plan_units  # noqa: E402
 from tasks.ingest.unit import IngestConfig  # noqa: E402
@@ -48,6 +49,8 @@ CONFIGS = {
     "motion-original": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                      pipeline=PipelineParams(chain_start_mask=False)),
     "slam": ExtractConfig(camera_motion="slam"),
+    # colored ICP on every frame, the default before the tracked background fit decided alone where it can
+    "icp-every-frame": ExtractConfig(camera_motion="colored-icp", colored_icp=ColoredICPParams(icp_below_inliers=0)),
 }
 
 

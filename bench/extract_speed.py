@@ -2,13 +2,19 @@
 frames/s per stage and in total, and the ratio of extraction time to decode-only time of the same frames
 (encoded once as MP4 and decoded with OpenCV, as an adapter would), plus the accuracy against the known
 trajectory so that a faster setting is never read without its cost.
+With colored ICP it runs the default and the baseline (ICP on every frame) on the same clips in one process, and
+prints both, with clips per CPU-minute (all threads' CPU time) and peak memory; `--profile FILE` writes a cProfile
+summary of the default's extraction.
 Usage: python bench/extract_speed.py [--clips 3] [--frames 30] [--size 240x320] [--segmenter oracle]
-       [--camera-motion colored-icp] [--pixel-stride 1]
+       [--camera-motion colored-icp] [--pixel-stride 1] [--profile FILE]
 With --segmenter motion it also times the segmenter alone with and without its completion step on the same clips."""
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
+import pstats
+import resource
 import sys
 import tempfile
 import time
@@ -50,6 +56,38 @@ def decode_seconds(frames: np.ndarray, fps: float, folder: Path) -> float:
     return time.perf_counter() - start
 
 
+def measure(toys, backends, decode_total: float) -> dict:
+    """Extract every toy clip with `backends`: per-stage and total wall seconds, CPU seconds (all threads), and
+    accuracy against the known trajectory."""
+    stage_seconds = {stage: 0.0 for stage in STAGES}
+    position_errors, rotation_errors = [], []
+    wall, cpu = time.perf_counter(), time.process_time()
+    for toy in toys:
+        extraction = extract(toy.clip, backends)
+        for stage in STAGES:
+            stage_seconds[stage] += extraction.timings.get(stage, 0.0)
+        position_errors.append(np.median(np.linalg.norm(extraction.positions - toy.start_positions, axis=1)))
+        rotation_errors.append(np.median([rotation_angle_deg(e.T @ g)
+                                          for e, g in zip(extraction.rotations, toy.start_rotations)]))
+    return {"stages": stage_seconds, "total": time.perf_counter() - wall, "cpu": time.process_time() - cpu,
+            "decode": decode_total, "position": np.median(position_errors), "rotation": np.median(rotation_errors)}
+
+
+def report(title: str, result: dict, clips: int, frames_per_clip: int) -> None:
+    frames, total = clips * frames_per_clip, result["total"]
+    print(f"\n{title}")
+    print(f"{'stage':<10} {'s/clip':>8} {'clips/s':>9} {'frames/s':>9} {'share':>7}")
+    for stage, seconds in result["stages"].items():
+        rate = (lambda n: n / seconds if seconds > 0 else float("inf"))
+        print(f"{stage:<10} {seconds / clips:8.3f} {rate(clips):9.2f} {rate(frames):9.1f} {seconds / total:7.1%}")
+    print(f"{'total':<10} {total / clips:8.3f} {clips / total:9.2f} {frames / total:9.1f}")
+    print(f"clips/min/core {60 * clips / result['cpu']:.1f} (CPU time of all threads: {result['cpu']:.2f} s); "
+          f"decode-only {result['decode'] / clips:.3f} s/clip ({frames / result['decode']:.0f} frames/s); "
+          f"extraction / decode = {total / result['decode']:.1f}x")
+    print(f"accuracy: median position error {1000 * result['position']:.1f} mm, median rotation error "
+          f"{result['rotation']:.2f} deg (median over clips of per-clip medians)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--clips", type=int, default=3)
@@ -58,45 +96,41 @@ def main() -> None:
     ap.add_argument("--segmenter", default="oracle")
     ap.add_argument("--camera-motion", default="colored-icp")
     ap.add_argument("--pixel-stride", type=int, default=1, help="colored-icp: lift every n-th pixel")
+    ap.add_argument("--profile", type=Path, help="write a cProfile summary of the default's extraction here")
     args = ap.parse_args()
     size = tuple(int(n) for n in args.size.split("x"))
     config = ExtractConfig(segmenter=args.segmenter, camera_motion=args.camera_motion)
     config = dataclasses.replace(config, colored_icp=dataclasses.replace(config.colored_icp,
                                                                          pixel_stride=args.pixel_stride))
-    backends = build_backends(config)
+    # the baseline: colored ICP on every frame, the default until the tracked background fit decided alone
+    baseline = dataclasses.replace(config, colored_icp=dataclasses.replace(config.colored_icp, icp_below_inliers=0))
 
-    stage_seconds = {stage: 0.0 for stage in STAGES}
-    total_seconds = decode_total = 0.0
-    position_errors, rotation_errors, toys = [], [], []
+    decode_total = 0.0
+    toys = []
     with tempfile.TemporaryDirectory() as folder:
         for index in range(args.clips):
             toy = make_clip(num_frames=args.frames, size=size, seed=index, clip_id=f"bench-{index}")
             toys.append(toy)
             decode_total += decode_seconds(toy.clip.frames, 20.0, Path(folder))
-            start = time.perf_counter()
-            extraction = extract(toy.clip, backends)
-            total_seconds += time.perf_counter() - start
-            for stage in STAGES:
-                stage_seconds[stage] += extraction.timings.get(stage, 0.0)
-            position_errors.append(np.median(np.linalg.norm(extraction.positions - toy.start_positions, axis=1)))
-            rotation_errors.append(np.median([rotation_angle_deg(e.T @ g)
-                                              for e, g in zip(extraction.rotations, toy.start_rotations)]))
-
-    frames = args.clips * args.frames
+    backends = build_backends(config)
     print(f"extraction bench: {args.clips} clips x {args.frames} frames at {size[1]}x{size[0]}, backends "
-          f"{backends.names()}, colored-icp pixel stride {args.pixel_stride}")
-    print(f"{'stage':<10} {'s/clip':>8} {'clips/s':>9} {'frames/s':>9} {'share':>7}")
-    for stage in STAGES:
-        seconds = stage_seconds[stage]
-        rate = (lambda n: n / seconds if seconds > 0 else float("inf"))
-        print(f"{stage:<10} {seconds / args.clips:8.3f} {rate(args.clips):9.2f} {rate(frames):9.1f} "
-              f"{seconds / total_seconds:7.1%}")
-    print(f"{'total':<10} {total_seconds / args.clips:8.3f} {args.clips / total_seconds:9.2f} "
-          f"{frames / total_seconds:9.1f}")
-    print(f"decode-only {decode_total / args.clips:.3f} s/clip ({frames / decode_total:.0f} frames/s); "
-          f"extraction / decode = {total_seconds / decode_total:.1f}x")
-    print(f"accuracy: median position error {1000 * np.median(position_errors):.1f} mm, "
-          f"median rotation error {np.median(rotation_errors):.2f} deg (median over clips of per-clip medians)")
+          f"{backends.names()}, colored-icp pixel stride {args.pixel_stride}, peak memory so far "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    new = measure(toys, backends, decode_total)
+    report(f"default (colored ICP only where fewer than {config.colored_icp.icp_below_inliers} tracked background "
+           f"points support the tracked fit)", new, args.clips, args.frames)
+    if args.camera_motion == "colored-icp":
+        old = measure(toys, build_backends(baseline), decode_total)
+        report("baseline, the same process: colored ICP on every frame", old, args.clips, args.frames)
+        print(f"\ndefault / baseline: {new['total'] / old['total']:.3f}x the time, registration "
+              f"{new['stages']['register'] / max(old['stages']['register'], 1e-9):.3f}x")
+    print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    if args.profile:  # a pass of its own: the profiler's overhead stays out of the figures above
+        profiler = cProfile.Profile()
+        profiler.runcall(lambda: [extract(toy.clip, backends) for toy in toys])
+        with open(args.profile, "w") as out:
+            pstats.Stats(profiler, stream=out).sort_stats("cumulative").print_stats(30)
+        print(f"profile of the default's extraction: {args.profile}")
     if args.segmenter == "motion":
         timed = {}
         for complete in (False, True):

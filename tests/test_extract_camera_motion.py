@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from tasks.camera.pinhole import backproject, project, sample_depth
 from tasks.extract.camera_motion import (ColoredICPCameraMotion, ColoredICPParams, SlamCameraMotion, colored_icp,
                                          point_cloud)
 from tasks.errors import MissingInputError, RegistrationError
@@ -44,6 +45,34 @@ def test_colored_icp_backend_chains_to_the_start_frame_and_reports_diagnostics(h
     assert np.allclose(motion.start_from_camera[0], np.eye(4))
     assert max(_errors(motion.start_from_camera[1], true_motion)) < 0.5
     assert motion.fitness[0] == 1.0 and motion.fitness[1] > 0.8 and np.isfinite(motion.rmse).all()
+
+
+def _tracked_background(clip, true_motion, count: int) -> Tracks:
+    """`count` static points with depth in frame 1, followed exactly into frame 0 (as KLT on a textured scene)."""
+    rng = np.random.default_rng(0)
+    height, width = clip.depth.shape[1:]
+    uv1 = np.stack([rng.uniform(20, width - 20, 4 * count), rng.uniform(20, height - 20, 4 * count)], axis=1)
+    z1 = sample_depth(clip.depth[1], uv1)
+    uv1 = uv1[np.isfinite(z1)]
+    points0 = backproject(uv1, z1[np.isfinite(z1)], clip.intrinsics) @ true_motion[:3, :3].T + true_motion[:3, 3]
+    uv0 = project(points0, clip.intrinsics)
+    inside = np.isfinite(sample_depth(clip.depth[0], uv0))
+    uv = np.stack([uv0[inside], uv1[inside]])[:, :count]
+    return Tracks(uv, np.ones(uv.shape[:2], dtype=bool))
+
+
+def test_enough_tracked_background_decides_without_icp_and_too_little_does_not(head_motion_pair):
+    clip, true_motion = head_motion_pair
+    static = np.ones(clip.depth.shape, dtype=bool)
+    tracks = _tracked_background(clip, true_motion, 60)
+    assert tracks.uv.shape[1] == 60
+    tracked = ColoredICPCameraMotion(ColoredICPParams(icp_below_inliers=50)).estimate(clip, clip.depth, static, tracks)
+    translation_error, rotation_error = _errors(tracked.start_from_camera[1], true_motion)
+    assert translation_error < 0.002 and rotation_error < 0.2, (translation_error, rotation_error)
+    assert np.isnan(tracked.fitness[1]) and tracked.rmse[1] < 0.005  # no ICP ran: its residual on the tracks
+    refined = ColoredICPCameraMotion(ColoredICPParams(icp_below_inliers=61)).estimate(clip, clip.depth, static, tracks)
+    assert refined.fitness[1] > 0.8  # 60 tracked points are too few at this floor: ICP ran
+    assert max(_errors(refined.start_from_camera[1], true_motion)) < 0.5
 
 
 def test_colored_icp_fails_loudly_without_enough_background(head_motion_pair):

@@ -37,7 +37,9 @@ def test_default_pipeline_recovers_the_known_trajectory(moving_object_clip, defa
     # Frame 0 is the centroid of the sampled start points (on the eroded mask), a few mm from the whole visible
     # surface's centroid that the ground truth uses; the rotation starts at exactly identity.
     assert position[0] < 0.005 and np.array_equal(default_extraction.rotations[0], np.eye(3))
-    assert (default_extraction.registration_fitness > 0.5).all()
+    # NaN where the tracked background decided alone (no ICP), else ICP's fitness
+    fitness = default_extraction.registration_fitness
+    assert np.isnan(fitness[1:]).all() or (fitness[np.isfinite(fitness)] > 0.5).all()
 
 
 def test_slam_camera_motion_gives_the_same_trajectory(moving_object_clip):

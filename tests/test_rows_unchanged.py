@@ -8,10 +8,10 @@ The digest keeps each row's strings, numbers and bools as they are, and each lis
 
 The digest also keeps the SHA-256 of each dataset's corpus files. The rows are a function of those files, but the
 files are not quite a function of the seed: MuJoCo's offscreen RGB under Mesa's llvmpipe differs by a few levels at
-a few pixels in about one process in six (its JIT compiles shaders differently from run to run; depth, masks and
-annotations are exact), and H.264 spreads those pixels over later frames. So the build generates the corpus again
-(up to CORPUS_TRIES times) until its files are those the digest was made on, and fails naming the datasets whose
-files differ when they never are (a change of the generator: rewrite the digest).
+a few pixels in about one fresh process in six, and more often in later renders of one process (depth, masks and
+annotations are exact), and H.264 spreads those pixels over later frames. So the build runs again in a fresh
+process (up to CORPUS_TRIES times) until its files are those the digest was made on, and fails naming the datasets
+whose files differ when they never are (a change of the generator: rewrite the digest).
 
 A change meant to change rows rewrites the digest (and says why in its commit):
 
@@ -60,26 +60,26 @@ def corpus_files(corpus: Path) -> list[dict]:
     return rows
 
 
+class OtherCorpus(Exception):
+    """The generated files are not those the digest was made on (the build's process exits with OTHER_CORPUS)."""
+
+
+OTHER_CORPUS = 3
+
+
 def generate_corpus(corpus: Path, expected: list[dict] | None) -> list[dict]:
-    """The digest's corpus under `corpus`, generated until its files are `expected`; when None, until two
-    generations in a row agree (the common rendering)."""
+    """The digest's corpus under `corpus` and its files; OtherCorpus when they are not `expected` (None: any)."""
     from tasks.synth import FailureRates, generate
 
     # readable failures at their default rates; file-level ones (which fail a whole unit) off
     rates = FailureRates(malformed_annotation=0.0, corrupt_video=0.0)
-    made = None
-    for _ in range(CORPUS_TRIES):
-        shutil.rmtree(corpus, ignore_errors=True)
-        for dataset, seed in SEEDS.items():
-            generate(dataset, corpus, clips=2, seed=seed, rates=rates, actions_per_video=2, pinhole_size=(192, 144),
-                     fisheye_size=192, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
-        made, previous = corpus_files(corpus), made
-        if made == (previous if expected is None else expected):
-            return made
-    expected = expected or previous
-    differ = [m["dataset"] for m, e in zip(made, expected) if m != e]
-    raise AssertionError(f"the synthetic generator made other files than the digest's for {differ} in "
-                         f"{CORPUS_TRIES} tries: a change of the generator rewrites the digest (--write)")
+    for dataset, seed in SEEDS.items():
+        generate(dataset, corpus, clips=2, seed=seed, rates=rates, actions_per_video=2, pinhole_size=(192, 144),
+                 fisheye_size=192, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
+    made = corpus_files(corpus)
+    if expected is not None and made != expected:
+        raise OtherCorpus(", ".join(m["dataset"] for m, e in zip(made, expected) if m != e))
+    return made
 
 
 def build_rows(out: Path, expected_corpus: list[dict] | None) -> dict[str, list[dict]]:
@@ -167,14 +167,20 @@ def differences(expected, actual, where: str = "") -> list[str]:
 
 
 def made_digest(out: Path, build: Path, expected_corpus: list[dict] | None) -> dict:
-    """The digest of rows built under `build`, by a fresh Python process: the rows depend on the code only, not on
-    what other tests rendered before in this one (the synthetic generator's RGB frames are not the same bytes after
-    other renders in the same process)."""
+    """The digest of rows built under `build` by a fresh Python process, tried again (in another fresh process:
+    later renders in one process differ more often) while its corpus is not `expected_corpus`."""
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     corpus = [] if expected_corpus is None else ["--corpus", json.dumps(expected_corpus)]
-    subprocess.run([sys.executable, __file__, "--out", str(out), str(build), *corpus], check=True, env=env,
-                   timeout=900)
-    return json.loads(out.read_text())
+    for _ in range(CORPUS_TRIES):
+        shutil.rmtree(build, ignore_errors=True)
+        done = subprocess.run([sys.executable, __file__, "--out", str(out), str(build), *corpus], env=env,
+                              timeout=900, capture_output=True, text=True)
+        if done.returncode == 0:
+            return json.loads(out.read_text())
+        if done.returncode != OTHER_CORPUS:
+            raise AssertionError(f"the build failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
+    raise AssertionError(f"the synthetic generator made other files than the digest's in {CORPUS_TRIES} fresh "
+                         f"processes ({done.stdout.strip()}): a change of the generator rewrites the digest (--write)")
 
 
 def _write(made: dict, path: Path) -> None:
@@ -194,10 +200,15 @@ if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     if sys.argv[1:2] == ["--out"] and len(sys.argv) in (4, 6):  # the test's build, in its own process
         expected_corpus = json.loads(sys.argv[5]) if len(sys.argv) == 6 else None
-        _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]), expected_corpus)))), Path(sys.argv[2]))
-    elif sys.argv[1:] == ["--write"]:
+        try:
+            _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]), expected_corpus)))), Path(sys.argv[2]))
+        except OtherCorpus as other:
+            print(f"other files for {other}")
+            sys.exit(OTHER_CORPUS)
+    elif sys.argv[1:] == ["--write"]:  # rows of a corpus that a second fresh process makes again
         with tempfile.TemporaryDirectory() as tmp:
-            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", None)
+            first = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", None)
+            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", first["corpus"])
         DIGEST.parent.mkdir(exist_ok=True)
         _write(made, DIGEST)
         print(f"wrote {DIGEST}: " + ", ".join(f"{t} {len(r)} rows" for t, r in made.items()))

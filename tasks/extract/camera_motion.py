@@ -52,6 +52,7 @@ class ColoredICPParams:
     max_depth_m: float = 5.0  # original
     init_inlier_m: float = 0.01  # RANSAC inlier distance of the initial guess from tracked background points
     accept_slack_m: float = 0.0  # ICP kept only when the tracked points' median residual worsens by at most this
+    icp_below_inliers: int = 50  # ICP runs only where fewer tracked points support the tracked fit (0: everywhere)
 
 
 def point_cloud(rgb: np.ndarray, depth: np.ndarray, region: np.ndarray, intrinsics: Intrinsics,
@@ -127,10 +128,12 @@ class ColoredICPCameraMotion:
     """Colored ICP of each frame's background cloud to the start frame's (or the previous frame's, chained):
     start_from_camera[t] = start_from_camera[reference] @ reference_from_camera.
 
-    The initial guess is the robust rigid fit of the tracked background points (3D by depth); the ICP result
-    replaces it only when it explains those tracked points about as well (`accept_slack_m`). The per-frame
-    fitness is the ICP's; the RMSE is that of the accepted transform on the tracked points when they decided,
-    else the ICP inlier RMSE."""
+    The initial guess is the robust rigid fit of the tracked background points (3D by depth). Where at least
+    `icp_below_inliers` tracked points support it, it is the answer and no cloud is built (on the same clips ICP
+    rarely beat it, at 10x the time: docs/extraction.md); elsewhere the ICP result replaces it only when it
+    explains those tracked points about as well (`accept_slack_m`). The per-frame fitness is the ICP's (NaN where
+    ICP did not run); the RMSE is the accepted transform's median residual on the tracked points when there are
+    any, else the ICP inlier RMSE."""
 
     name = "colored-icp"
 
@@ -144,13 +147,16 @@ class ColoredICPCameraMotion:
         num_frames = clip.num_frames
         start_from_camera = np.tile(np.eye(4), (num_frames, 1, 1))
         fitness, rmse = np.ones(num_frames), np.zeros(num_frames)
-        clouds = []
-        for t in range(num_frames):
-            cloud = point_cloud(clip.frames[t], depth[t], background[t], clip.intrinsics, p)
-            if len(cloud.points) < p.min_points:
-                raise RegistrationError(f"clip {clip.clip_id}: frame {t} has {len(cloud.points)} background points "
-                                        f"after voxelization, fewer than {p.min_points}")
-            clouds.append(cloud)
+        clouds: dict[int, o3d.geometry.PointCloud] = {}
+
+        def cloud(t: int) -> o3d.geometry.PointCloud:  # built when a registration needs it, once
+            if t not in clouds:
+                clouds[t] = point_cloud(clip.frames[t], depth[t], background[t], clip.intrinsics, p)
+                if len(clouds[t].points) < p.min_points:
+                    raise RegistrationError(f"clip {clip.clip_id}: frame {t} has {len(clouds[t].points)} background "
+                                            f"points after voxelization, fewer than {p.min_points}")
+            return clouds[t]
+
         for t in range(1, num_frames):
             reference = t - 1 if p.reference == "previous" else 0
             guess = initial_guess(tracks, depth, clip.intrinsics, reference, t, p.init_inlier_m)
@@ -166,21 +172,35 @@ class ColoredICPCameraMotion:
                 init = start_from_camera[t - 1] @ guess[0]
             else:  # no usable tracks: start from the previous motion (frame 0) or from rest
                 init = np.eye(4) if p.reference == "previous" else start_from_camera[t - 1]
-            try:
-                reference_from_camera, fitness[t], rmse[t] = colored_icp(clouds[t], clouds[reference], init, p)
-            except RegistrationError as exc:
-                if guess is None:
-                    raise RegistrationError(f"clip {clip.clip_id}: frame {t} to frame {reference}: {exc}") from exc
+            if guess is not None and len(guess[1]) >= p.icp_below_inliers > 0:  # enough tracks: they decide alone
                 reference_from_camera, fitness[t] = init, np.nan
-            if guess is not None:
-                icp_residual = _residual(anchor @ reference_from_camera, guess[1], guess[2])
-                guess_residual = _residual(anchor @ init, guess[1], guess[2])
-                if icp_residual > guess_residual + p.accept_slack_m:
-                    reference_from_camera = init
-                rmse[t] = min(icp_residual, guess_residual + p.accept_slack_m)
-            elif fitness[t] < p.min_fitness:
-                raise RegistrationError(f"clip {clip.clip_id}: colored ICP of frame {t} to frame {reference} has "
-                                        f"fitness {fitness[t]:.2f} < {p.min_fitness}")
+                rmse[t] = _residual(anchor @ init, guess[1], guess[2])
+            else:
+                target = cloud(reference)
+                reference_from_camera, fitness[t], rmse[t] = self._refine(clip, cloud(t), target, init, guess,
+                                                                          anchor, t, reference)
             start_from_camera[t] = (start_from_camera[reference] @ reference_from_camera if p.reference == "previous"
                                     else reference_from_camera)
         return CameraMotion(start_from_camera, fitness, rmse)
+
+    def _refine(self, clip: ClipInput, source, target, init: np.ndarray, guess, anchor: np.ndarray, t: int,
+                reference: int) -> tuple[np.ndarray, float, float]:
+        """Colored ICP from `init`, kept only when it explains the tracked pairs (if any) as well: (reference_from_
+        camera, fitness, rmse)."""
+        p = self.params
+        try:
+            reference_from_camera, fitness, rmse = colored_icp(source, target, init, p)
+        except RegistrationError as exc:
+            if guess is None:
+                raise RegistrationError(f"clip {clip.clip_id}: frame {t} to frame {reference}: {exc}") from exc
+            reference_from_camera, fitness, rmse = init, np.nan, 0.0
+        if guess is not None:
+            icp_residual = _residual(anchor @ reference_from_camera, guess[1], guess[2])
+            guess_residual = _residual(anchor @ init, guess[1], guess[2])
+            if icp_residual > guess_residual + p.accept_slack_m:
+                reference_from_camera = init
+            rmse = min(icp_residual, guess_residual + p.accept_slack_m)
+        elif fitness < p.min_fitness:
+            raise RegistrationError(f"clip {clip.clip_id}: colored ICP of frame {t} to frame {reference} has "
+                                    f"fitness {fitness:.2f} < {p.min_fitness}")
+        return reference_from_camera, fitness, rmse
