@@ -37,8 +37,9 @@ TABLES = {"clips": ("clip_id",), "rejects": ("dataset", "file", "record", "field
           "trajectories": ("clip_id",), "episodes": ("episode_id",), "norm_stats": ("dataset", "feature")}
 RTOL, ATOL = 1e-6, 1e-9
 CORPUS_TRIES = 6
-# the Ego4D video's intrinsics are pinned to those the digest was made with (f, cx, cy: the COLMAP cache entry the
-# unit read then), so that the digest follows the extraction; COLMAP has its own test (test_colmap_intrinsics.py)
+# the Ego4D video's intrinsics are pinned to those the digest was made with, so that the digest follows the
+# extraction only (COLMAP has its own test, test_colmap_intrinsics.py): COLMAP's raw estimate of then, used as it
+# was read before the half-pixel correction (the centred principal point of egolake's convention is 95.5, 71.5)
 PINNED_INTRINSICS = {"51006a05-ddf8-461e-8e83-32f442748c05": (117.32259879706722, 96.0, 72.0)}
 
 

@@ -176,7 +176,7 @@ class ColoredICPCameraMotion:
                 reference_from_camera, fitness[t] = init, np.nan
                 rmse[t] = _residual(anchor @ init, guess[1], guess[2])
             else:
-                target = cloud(reference)
+                target = cloud(reference)  # first: a reference frame without background is the one named
                 reference_from_camera, fitness[t], rmse[t] = self._refine(clip, cloud(t), target, init, guess,
                                                                           anchor, t, reference)
             start_from_camera[t] = (start_from_camera[reference] @ reference_from_camera if p.reference == "previous"
