@@ -55,6 +55,10 @@ SMOKE = {
         ["--episodes", "1", "--frames", "6", "--preset", "tiny", "--batch", "2", "--batches", "2"],
         [rf"^mixture DataLoader: +{NUMBER} samples/s", rf"^LeRobotDataset \(pyav, chunk \d+\): +{NUMBER} samples/s",
          rf"^ratio mixture / LeRobotDataset: {NUMBER}x$"]),
+    "plan_scale.py": (
+        ["--sizes", "1000,2000", "--repeat", "1", "--opens", "2"],
+        [rf"^plan_units +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}", rf"^catalog refresh +{NUMBER} +{NUMBER} +{NUMBER}",
+         rf"^egolake shards +{NUMBER} +{NUMBER} +{NUMBER}", r"^worse than linear: "]),
     "synth_speed.py": (
         ["--clips", "1", "--datasets", "nymeria", "--fisheye-size", "160", "--trajectory-hz", "100"],
         [rf"^nymeria +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$", rf"^all +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$"]),

@@ -52,3 +52,19 @@ def test_failed_units_wait_for_rerun_unless_input_changes(lake):
 
 def test_part_key_is_order_independent():
     assert part_key(["b", "a"]) == part_key(["a", "b"]) != part_key(["a"])
+
+
+def test_changed_units_keep_all_their_videos_and_units_get_their_clips_in_listing_order(lake):
+    from tasks.ingest.stage import DatasetPlan
+
+    videos = {f"v{i}": "fp1" for i in range(40)}
+    _run(lake, plan_units(lake, "ego4d", videos, num_shards=4))
+    changed = {**videos, "v1": "fp2", "v2": "fp2", "v30": "fp2"}
+    units = plan_units(lake, "ego4d", changed, num_shards=4)
+    assert {u.reason for u in units} == {"changed"}
+    assert {v for u in units for v in u.videos} == {v for v in videos if shard_of(v, 4) in {u.shard for u in units}}
+
+    clips = [{"clip_id": f"c{k}", "video_id": f"v{(k * 7) % 40}"} for k in range(120)]
+    plan = DatasetPlan("ego4d", "/corpus", units, clips, {})
+    for u in units:
+        assert plan.clips_of(u) == [c for c in clips if c["video_id"] in u.videos]

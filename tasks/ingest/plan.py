@@ -60,10 +60,14 @@ def plan_units(lake: Lake, dataset: str, videos: dict[str, str], num_shards: int
         if (latest[key].get("videos") or {}).get(video) != fp:
             changed[key] = None
 
+    members_of: dict[tuple, list[str]] = defaultdict(list)  # one pass over the owners, not one per changed unit
+    for video, key in owner.items():
+        if key in changed and video in videos:
+            members_of[key].append(video)
     units = []
     for key in changed:
         _, _, shard, part = key
-        members = [v for v, k in owner.items() if k == key and v in videos]
+        members = members_of[key]
         status = latest[key]["status"]
         units.append(Unit(dataset, shard, part, {v: videos[v] for v in members},
                           "changed" if status == "succeeded" else "failed", latest[key]["attempt"]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 from egolake.errors import EgolakeError
@@ -22,8 +23,18 @@ class DatasetPlan:
     clips: list[dict] = field(repr=False)
     videos: dict[str, VideoSource] = field(repr=False)
 
+    @cached_property
+    def _clip_positions(self) -> dict[str, list[int]]:
+        """Each video's positions in `clips`, indexed once: handing every unit its clips by scanning all of them
+        per unit grew as units x clips."""
+        positions: dict[str, list[int]] = {}
+        for i, c in enumerate(self.clips):
+            positions.setdefault(c["video_id"], []).append(i)
+        return positions
+
     def clips_of(self, unit: Unit) -> list[dict]:
-        return [c for c in self.clips if c["video_id"] in unit.videos]
+        """The unit's clips, in the order of `clips`."""
+        return [self.clips[i] for i in sorted(i for v in unit.videos for i in self._clip_positions.get(v, ()))]
 
     def videos_of(self, unit: Unit) -> dict[str, VideoSource]:
         return {v: self.videos[v] for v in unit.videos}
