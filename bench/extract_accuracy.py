@@ -35,10 +35,11 @@ from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
+from tasks.extract.track import KLTParams  # noqa: E402
 from tasks.ingest import unit as ingest_unit  # noqa: E402
 from tasks.ingest.plan import plan_units  # noqa: E402
 from tasks.ingest.unit import IngestConfig  # noqa: E402
-from tasks.synth.truth import CorpusTruth, camera_errors, trajectory_errors  # noqa: E402
+from tasks.synth.truth import RATIO_MIN_DEG, CorpusTruth, camera_errors, trajectory_errors  # noqa: E402
 
 DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 ARIA = ("egoexo4d", "hdepic", "nymeria")
@@ -51,6 +52,9 @@ CONFIGS = {
     "slam": ExtractConfig(camera_motion="slam"),
     # colored ICP on every frame, the default before the tracked background fit decided alone where it can
     "icp-every-frame": ExtractConfig(camera_motion="colored-icp", colored_icp=ColoredICPParams(icp_below_inliers=0)),
+    # the tracking of session 7: 15 px KLT windows, object points as dense as the 800-point cap allows
+    "klt-15-dense": ExtractConfig(camera_motion="colored-icp", klt=KLTParams(window_px=15),
+                                  pipeline=PipelineParams(object_point_spacing_px=1)),
 }
 
 
@@ -113,6 +117,7 @@ def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict
         e = trajectory_errors(gt, row["positions"], row["quaternions"])
         for key in ("position_m", "origin_m", "rotation_deg"):
             out[key].append(e[key][1:])
+        out[f"ratio {action['object']}"].append(e["rotation_ratio"][1:])
         out["clip_lines"].append(f"{row['clip_id'][:8]} {action['object']:<12} ok      position "
                                  f"{1000 * np.nanmedian(e['position_m'][1:]):6.1f} mm, rotation "
                                  f"{np.nanmedian(e['rotation_deg'][1:]):5.1f} deg median")
@@ -148,6 +153,18 @@ def summary_line(name: str, result: dict) -> str:
     rate = f"{ok}/{clean} ({100 * ok / clean:.0f}%)" if clean else "0/0"
     return (f"| {name:<9} | {rate:>11} | {pos[0]:6.1f} / {pos[1]:6.1f} | {origin[0]:6.1f} / {origin[1]:6.1f} | "
             f"{rot[0]:5.2f} / {rot[1]:6.2f} | {cam_t[0]:5.2f} / {cam_t[1]:5.2f} | {cam_r[0]:5.3f} / {cam_r[1]:5.3f} |")
+
+
+def ratio_line(result: dict) -> str:
+    """Median estimated / true rotation angle per object class over frames turned >= RATIO_MIN_DEG."""
+    parts = []
+    for key in sorted(k for k in result if k.startswith("ratio ")):
+        ratio, _ = _stats(result[key], 1)
+        if np.isfinite(ratio):
+            parts.append(f"{key[len('ratio '):]} {ratio:.2f}")
+    everything, _ = _stats([v for k, vs in result.items() if k.startswith("ratio ") for v in vs], 1)
+    return (f"  rotation angle estimated / true (median, frames turned >= {RATIO_MIN_DEG:.0f} deg): all "
+            f"{everything:.2f}; " + ", ".join(parts))
 
 
 HEADER = ("| dataset   | ok / clean  | pos mm med / p90 | origin mm med / p90 | rot deg med / p90 | "
@@ -217,7 +234,9 @@ def main(argv=None) -> int:
                   f"camera_motion={config.camera_motion}\n{HEADER}")
             for dataset in names:
                 print(summary_line(dataset, results[dataset]))
-            print(summary_line("overall", merge(list(results.values()))))
+            overall = merge(list(results.values()))
+            print(summary_line("overall", overall))
+            print(ratio_line(overall))
             for dataset in names:
                 if results[dataset]["errors"]:
                     print(f"  {dataset} failures: {results[dataset]['errors']}")

@@ -2,9 +2,9 @@
 frames/s per stage and in total, and the ratio of extraction time to decode-only time of the same frames
 (encoded once as MP4 and decoded with OpenCV, as an adapter would), plus the accuracy against the known
 trajectory so that a faster setting is never read without its cost.
-With colored ICP it runs the default and the baseline (ICP on every frame) on the same clips in one process, and
-prints both, with clips per CPU-minute (all threads' CPU time) and peak memory; `--profile FILE` writes a cProfile
-summary of the default's extraction.
+It runs the default and the baseline (the default when issue 19 was filed: 15 px KLT windows, the densest object
+grid and, with colored ICP, ICP on every frame) on the same clips in one process, and prints both, with clips per CPU-minute
+(all threads' CPU time) and peak memory; `--profile FILE` writes a cProfile summary of the default's extraction.
 Usage: python bench/extract_speed.py [--clips 3] [--frames 30] [--size 240x320] [--segmenter oracle]
        [--camera-motion colored-icp] [--pixel-stride 1] [--profile FILE]
 With --segmenter motion it also times the segmenter alone with and without its completion step on the same clips."""
@@ -102,9 +102,11 @@ def main() -> None:
     config = ExtractConfig(segmenter=args.segmenter, camera_motion=args.camera_motion)
     config = dataclasses.replace(config, colored_icp=dataclasses.replace(config.colored_icp,
                                                                          pixel_stride=args.pixel_stride))
-    # the baseline: colored ICP on every frame, the default until the tracked background fit decided alone
-    baseline = dataclasses.replace(config, colored_icp=dataclasses.replace(config.colored_icp, icp_below_inliers=0))
-
+    # the baseline: the default when issue 19 was filed, 15 px KLT windows, object points as dense as the 800-point
+    # cap allows, colored ICP on every frame
+    baseline = dataclasses.replace(config, colored_icp=dataclasses.replace(config.colored_icp, icp_below_inliers=0),
+                                   klt=dataclasses.replace(config.klt, window_px=15),
+                                   pipeline=dataclasses.replace(config.pipeline, object_point_spacing_px=1))
     decode_total = 0.0
     toys = []
     with tempfile.TemporaryDirectory() as folder:
@@ -116,14 +118,17 @@ def main() -> None:
     print(f"extraction bench: {args.clips} clips x {args.frames} frames at {size[1]}x{size[0]}, backends "
           f"{backends.names()}, colored-icp pixel stride {args.pixel_stride}, peak memory so far "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    extract(toys[0].clip, backends)  # one-time costs (lazy imports, first allocations) stay out of the figures
     new = measure(toys, backends, decode_total)
-    report(f"default (colored ICP only where fewer than {config.colored_icp.icp_below_inliers} tracked background "
-           f"points support the tracked fit)", new, args.clips, args.frames)
-    if args.camera_motion == "colored-icp":
-        old = measure(toys, build_backends(baseline), decode_total)
-        report("baseline, the same process: colored ICP on every frame", old, args.clips, args.frames)
-        print(f"\ndefault / baseline: {new['total'] / old['total']:.3f}x the time, registration "
-              f"{new['stages']['register'] / max(old['stages']['register'], 1e-9):.3f}x")
+    report(f"default (object points {config.pipeline.object_point_spacing_px} px apart" + (
+        f", colored ICP only where fewer than {config.colored_icp.icp_below_inliers} tracked background points "
+        f"support the tracked fit)" if args.camera_motion == "colored-icp" else ")"), new, args.clips, args.frames)
+    old = measure(toys, build_backends(baseline), decode_total)
+    report("baseline, the same process: 15 px KLT windows, the densest object grid" + (
+        ", colored ICP on every frame" if args.camera_motion == "colored-icp" else ""), old, args.clips, args.frames)
+    print(f"\ndefault / baseline: {new['total'] / old['total']:.3f}x the time, tracking "
+          f"{new['stages']['track'] / old['stages']['track']:.3f}x, registration "
+          f"{new['stages']['register'] / max(old['stages']['register'], 1e-9):.3f}x")
     print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     if args.profile:  # a pass of its own: the profiler's overhead stays out of the figures above
         profiler = cProfile.Profile()

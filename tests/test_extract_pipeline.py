@@ -82,8 +82,10 @@ def test_empty_mask_is_an_empty_mask_error(short_clip):
 def test_untrackable_frames_are_a_too_few_points_error(short_clip):
     frames = short_clip.frames.copy()
     frames[3:] = np.random.default_rng(0).integers(0, 255, size=frames[3:].shape, dtype=np.uint8)
-    with pytest.raises(TooFewTrackedPointsError, match="frame [34] keeps"):
-        extract(dataclasses.replace(short_clip, frames=frames), build_backends(ExtractConfig(camera_motion="slam")))
+    # colored ICP tracks the background (slam projects it from the poses, and the chained object fit holds the last
+    # pose over a trailing gap of up to max_gap_frames)
+    with pytest.raises(TooFewTrackedPointsError, match="frame [34] keeps .* background points"):
+        extract(dataclasses.replace(short_clip, frames=frames), build_backends(ExtractConfig()))
 
 
 def test_missing_inputs_and_unknown_backends_are_named(short_clip):
@@ -141,3 +143,44 @@ def test_background_tracks_lost_in_a_head_turn_are_reseeded():
     assert np.median(position) <= 0.005
     # the background track keeps following the camera's image motion through the re-seeding
     assert np.abs(np.diff(extraction.background_track_2d[4:7], axis=0)).sum() > 0
+
+
+def test_static_regions_dilate_only_around_what_they_exclude_with_the_same_result():
+    import cv2
+
+    from tasks.extract.pipeline import _grown
+    from tasks.extract.segment import disk
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        occupied = np.zeros((60, 80), np.uint8)
+        for _ in range(rng.integers(0, 4)):  # 0-3 rectangles, some cut by the frame's edge
+            top, left = rng.integers(0, 60), rng.integers(0, 80)
+            occupied[top:top + rng.integers(1, 20), left:left + rng.integers(1, 20)] = 1
+        margin = int(rng.integers(0, 10))
+        assert np.array_equal(_grown(occupied, disk(margin), margin), cv2.dilate(occupied, disk(margin)) > 0)
+
+
+def test_with_dataset_poses_the_background_is_projected_not_tracked_and_moves_as_the_tracked_one(
+        moving_object_clip):
+    """slam reads no tracks: the background's image motion follows from the poses and the depth. Its mean track
+    (what BGTS compares the object's with) matches the KLT-tracked one of colored ICP on the same clip."""
+    projected = extract(moving_object_clip.clip, build_backends(ExtractConfig(camera_motion="slam")))
+    tracked = extract(moving_object_clip.clip, build_backends(ExtractConfig(camera_motion="colored-icp")))
+    path = np.linalg.norm(np.diff(tracked.background_track_2d, axis=0), axis=1).sum()
+    gap = np.linalg.norm(projected.background_track_2d - tracked.background_track_2d, axis=1).max()
+    assert path > 20 and gap < 0.5, (path, gap)
+
+
+def test_projected_background_points_are_hidden_where_something_passes_in_front():
+    from tasks.camera.pinhole import Intrinsics
+    from tasks.extract.pipeline import projected_background
+
+    depth = np.full((3, 40, 60), 2.0, np.float32)
+    depth[1, 10:30, 20:40] = 0.5  # a hand in front of the table in frame 1
+    depth[2, :, :] = np.nan  # no depth at all in frame 2
+    uv0 = np.array([[30.0, 20.0], [5.0, 5.0]])
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    tracks = projected_background(uv0, depth, poses, Intrinsics(50.0, 50.0, 29.5, 19.5), tolerance_m=0.01)
+    assert tracks.visible.tolist() == [[True, True], [False, True], [False, False]]
+    assert np.allclose(tracks.uv[1], uv0)

@@ -25,6 +25,17 @@ def test_grid_points_stay_inside_the_region_and_respect_the_budget():
     assert len(grid_points(np.zeros((10, 10), dtype=bool), 50)) == 0
 
 
+def test_grid_points_keep_their_spacing_unless_the_region_is_too_small_for_the_minimum():
+    region = np.zeros((100, 100), dtype=bool)
+    region[20:60, 30:90] = True  # 2,400 pixels: 800 points would be 1.7 px apart
+    spaced = grid_points(region, max_points=800, min_step=7)
+    assert np.diff(np.unique(spaced[:, 0])).min() == 7 and 40 <= len(spaced) <= 60  # about 2,400 / 7^2
+    small = np.zeros((100, 100), dtype=bool)
+    small[40:55, 40:55] = True  # 225 pixels: a 7 px grid would leave 4 points
+    dense = grid_points(small, max_points=800, min_step=7, min_points=40)
+    assert len(dense) >= 40 and np.diff(np.unique(dense[:, 0])).min() == 2
+
+
 def test_klt_tracks_a_known_translation_within_half_a_pixel():
     shift = np.array([2.3, -1.6])
     frames = _translated_frames(shift)

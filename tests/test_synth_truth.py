@@ -62,3 +62,12 @@ def test_an_object_invisible_at_the_start_has_no_material_point():
     gt = VideoTruth.from_tables(frames, poses).reexpress("bowl", [0, 1])
     assert gt.positions is None and gt.start_visible_pixels == 0
     assert np.isnan(trajectory_errors(gt, np.zeros((2, 3)), [[0, 0, 0, 1]] * 2)["position_m"]).all()
+
+
+def test_rotation_ratio_reads_an_under_estimated_turn():
+    from scipy.spatial.transform import Rotation
+
+    gt = VideoTruth.from_tables(*_rows()).reexpress("mug", [2, 4, 6, 8])  # turned 0, 11.5, 22.9, 34.4 degrees
+    half = Rotation.from_rotvec(0.5 * Rotation.from_matrix(gt.rotations).as_rotvec()).as_matrix()
+    ratio = trajectory_errors(gt, gt.positions, [quaternion_xyzw(r) for r in half])["rotation_ratio"]
+    assert np.isnan(ratio[0]) and np.allclose(ratio[1:], 0.5)

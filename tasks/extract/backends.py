@@ -45,9 +45,12 @@ class PointTracker(Protocol):
 
 class CameraMotionEstimator(Protocol):
     name: str
+    reads_tracks: bool  # False: the motion comes from elsewhere (dataset poses) and no background is tracked
 
-    def estimate(self, clip: ClipInput, depth: np.ndarray, background: np.ndarray, tracks: Tracks) -> CameraMotion:
-        """start_from_camera per frame; `background` (T, H, W) bool marks static pixels, `tracks` background tracks."""
+    def estimate(self, clip: ClipInput, depth: np.ndarray, background: np.ndarray | None,
+                 tracks: Tracks | None) -> CameraMotion:
+        """start_from_camera per frame; `background` (T, H, W) bool marks static pixels, `tracks` background tracks
+        (both None where `reads_tracks` is False)."""
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,9 @@ class PipelineParams:
     """The four stages' shared knobs; what each is for and how its default was chosen: docs/extraction.md."""
 
     max_object_points: int = 800  # the original's cap on tracked object points
+    # About half the KLT window (9 px): closer points share most of their window, so their tracks' errors are
+    # largely shared and a denser grid costs tracking time for little evidence (docs/extraction.md).
+    object_point_spacing_px: int = 4
     max_background_points: int = 400
     mask_erosion_px: int = 2  # object points keep off the silhouette, where depth mixes object and table
     background_margin_px: int = 8  # background points and clouds keep this far from the object

@@ -29,8 +29,9 @@ class SlamCameraMotion:
     start_from_camera[t] = inverse(world_from_camera[0]) @ world_from_camera[t]."""
 
     name = "slam"
+    reads_tracks = False  # the background's image motion then follows from the poses (pipeline.projected_background)
 
-    def estimate(self, clip: ClipInput, depth: np.ndarray, background: np.ndarray, tracks: Tracks) -> CameraMotion:
+    def estimate(self, clip: ClipInput, depth: np.ndarray, background: None, tracks: None) -> CameraMotion:
         if clip.world_from_camera is None:
             raise MissingInputError(f"clip {clip.clip_id}: camera motion 'slam' needs world_from_camera poses")
         poses = np.asarray(clip.world_from_camera, dtype=np.float64)
@@ -136,6 +137,7 @@ class ColoredICPCameraMotion:
     any, else the ICP inlier RMSE."""
 
     name = "colored-icp"
+    reads_tracks = True
 
     def __init__(self, params: ColoredICPParams = ColoredICPParams()):
         if params.reference not in ("previous", "start"):

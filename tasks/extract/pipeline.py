@@ -106,8 +106,21 @@ def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks:
             occupied |= hand_masks[t].astype(np.uint8)
         if object_masks is not None:  # per-frame object masks (oracle): the object wherever the tracks are lost
             occupied |= object_masks[t].astype(np.uint8)
-        regions[t] &= cv2.dilate(occupied, kernel) == 0
+        regions[t] &= ~_grown(occupied, kernel, margin_px)
     return regions
+
+
+def _grown(occupied: np.ndarray, kernel: np.ndarray, margin_px: int) -> np.ndarray:
+    """cv2.dilate(occupied, kernel) > 0, dilating only the occupied pixels' bounding box grown by the margin (the
+    object and hands cover a small part of the frame; the result is the same)."""
+    grown = np.zeros(occupied.shape, dtype=bool)
+    left, top, width, height = cv2.boundingRect(occupied)
+    if width == 0:
+        return grown
+    rows = slice(max(top - margin_px, 0), top + height + margin_px)
+    columns = slice(max(left - margin_px, 0), left + width + margin_px)
+    grown[rows, columns] = cv2.dilate(occupied[rows, columns], kernel) > 0
+    return grown
 
 
 def reseeded(tracks: Tracks, clip: ClipInput, backends: Backends, depth: np.ndarray, static: np.ndarray) -> Tracks:
@@ -135,6 +148,33 @@ def reseeded(tracks: Tracks, clip: ClipInput, backends: Backends, depth: np.ndar
     return Tracks(np.concatenate(uv, axis=1), np.concatenate(visible, axis=1))
 
 
+def projected_background(uv0: np.ndarray, depth: np.ndarray, start_from_camera: np.ndarray, intrinsics,
+                         tolerance_m: float) -> Tracks:
+    """Background tracks where the camera motion is known ahead (dataset poses), without tracking: start-frame
+    background points lifted by their depth, moved into each frame's camera and projected. A point is visible in
+    frame t where it lands in the image in front of the camera and frame t's depth agrees with it (within
+    `tolerance_m` + 2%), so that the hand or the object passing in front hides it as it would a tracked point."""
+    points = backproject(uv0, sample_depth(depth[0], uv0), intrinsics)
+    uv = np.zeros((len(depth), len(uv0), 2))
+    visible = np.zeros((len(depth), len(uv0)), dtype=bool)
+    for t in range(len(depth)):
+        camera = transform_points(np.linalg.inv(start_from_camera[t]), points)
+        z = camera[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv[t] = np.where((z > 0)[:, None], project(camera, intrinsics), -1.0)
+            seen = sample_depth(depth[t], uv[t])
+            visible[t] = (z > 0) & (np.abs(seen - z) <= tolerance_m + 0.02 * z)
+    return Tracks(uv, visible)
+
+
+def _check_background(tracks: Tracks, clip: ClipInput, p: PipelineParams) -> None:
+    kept = tracks.visible.sum(axis=1)
+    if kept.min() < p.min_background_points:
+        worst = int(np.argmin(kept))
+        raise TooFewTrackedPointsError(f"clip {clip.clip_id}: frame {worst} keeps {int(kept[worst])} background "
+                                       f"points, fewer than {p.min_background_points}")
+
+
 def surface_centroid(mask: np.ndarray, depth: np.ndarray, clip: ClipInput) -> np.ndarray | None:
     """Centroid of the start mask's pixels lifted with their own depth: the material point the trajectory follows
     (the visible surface's centroid; the tracked points, sampled on an eroded mask to keep off the silhouette,
@@ -154,12 +194,13 @@ def surface_centroid(mask: np.ndarray, depth: np.ndarray, clip: ClipInput) -> np
 
 def object_points(mask: np.ndarray, depth0: np.ndarray, p) -> np.ndarray:
     """Start-frame object points to track, (N, 2): a grid on the mask eroded by `mask_erosion_px` (points keep off
-    the silhouette, where depth mixes object and table and KLT windows straddle the edge), eroding less on small
-    or hand-occluded masks until `min_sampled_points` with valid depth remain (else the most found)."""
+    the silhouette, where depth mixes object and table and KLT windows straddle the edge), its step at least
+    `object_point_spacing_px` unless the mask is too small for `min_sampled_points` at that step, eroding less on
+    small or hand-occluded masks until `min_sampled_points` with valid depth remain (else the most found)."""
     best = np.zeros((0, 2))
     for radius in range(p.mask_erosion_px, -1, -1):
         region = cv2.erode(mask.astype(np.uint8), disk(radius)) > 0 if radius else mask
-        uv = grid_points(region, p.max_object_points)
+        uv = grid_points(region, p.max_object_points, p.object_point_spacing_px, p.min_sampled_points)
         uv = uv[np.isfinite(sample_depth(depth0, uv))]
         if len(uv) >= p.min_sampled_points:
             return uv
@@ -413,9 +454,10 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         if len(background_uv) < p.min_background_points:
             raise TooFewTrackedPointsError(f"clip {clip.clip_id}: only {len(background_uv)} background points with "
                                            f"valid depth on the start frame, fewer than {p.min_background_points}")
-        tracks = backends.tracker.track(clip.frames, np.concatenate([object_uv, background_uv]))
+        tracks_background = backends.camera_motion.reads_tracks
+        tracks = backends.tracker.track(clip.frames, np.concatenate([object_uv, background_uv]) if tracks_background
+                                        else object_uv)
         object_tracks = tracks.select(slice(0, len(object_uv)))
-        background_tracks = tracks.select(slice(len(object_uv), None))
         # Depth at every tracked object point; a point counts in frame t if tracked and its depth is usable.
         object_z = np.stack([sample_depth(depth[t], object_tracks.uv[t]) for t in range(clip.num_frames)])
         usable = object_tracks.visible & np.isfinite(object_z)
@@ -425,17 +467,19 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         if per_frame_masks is None and not p.chain_start_mask and usable[worst].sum() < needed:
             raise TooFewTrackedPointsError(f"clip {clip.clip_id}: frame {worst} keeps {int(usable[worst].sum())} of "
                                            f"{len(object_uv)} object points, fewer than {needed}")
-        static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks,
-                                    per_frame_masks)
-        background_tracks = reseeded(background_tracks, clip, backends, depth, static)
-        background_kept = background_tracks.visible.sum(axis=1)
-        if background_kept.min() < p.min_background_points:
-            worst = int(np.argmin(background_kept))
-            raise TooFewTrackedPointsError(f"clip {clip.clip_id}: frame {worst} keeps {int(background_kept[worst])} "
-                                           f"background points, fewer than {p.min_background_points}")
+        static = background_tracks = None
+        if tracks_background:
+            static = background_regions(depth, mask, object_tracks, p.background_margin_px, clip.hand_masks,
+                                        per_frame_masks)
+            background_tracks = reseeded(tracks.select(slice(len(object_uv), None)), clip, backends, depth, static)
+            _check_background(background_tracks, clip, p)
 
     with _timed(timings, "register"):
         motion = backends.camera_motion.estimate(clip, depth, static, background_tracks)
+        if background_tracks is None:  # camera poses from the dataset: the background's image motion follows
+            background_tracks = projected_background(background_uv, depth, motion.start_from_camera, clip.intrinsics,
+                                                     p.predicted_mask_tolerance_m)
+            _check_background(background_tracks, clip, p)
 
     with _timed(timings, "rotate"):
         start_points = backproject(object_uv, object_z[0], clip.intrinsics)

@@ -17,13 +17,16 @@ class Tracks:
         return Tracks(self.uv[:, columns], self.visible[:, columns])
 
 
-def grid_points(region: np.ndarray, max_points: int) -> np.ndarray:
+def grid_points(region: np.ndarray, max_points: int, min_step: int = 1, min_points: int = 0) -> np.ndarray:
     """Pixel positions (N, 2) as (u, v) on a regular grid inside a boolean region, the grid step chosen so that
-    at most about `max_points` land inside (a grid spreads points evenly, so the centroid is the region's)."""
+    at most about `max_points` land inside (a grid spreads points evenly, so the centroid is the region's), and no
+    finer than `min_step` unless that leaves fewer than about `min_points`."""
     area = int(region.sum())
     if area == 0:
         return np.zeros((0, 2))
-    step = max(1, int(np.ceil(np.sqrt(area / max_points))))
+    step = max(int(np.ceil(np.sqrt(area / max_points))), min_step)
+    if min_points:
+        step = min(step, max(1, int(np.sqrt(area / min_points))))
     height, width = region.shape
     v, u = np.mgrid[step // 2:height:step, step // 2:width:step]
     keep = region[v, u]
@@ -36,7 +39,11 @@ def to_gray(frames: np.ndarray) -> list[np.ndarray]:
 
 @dataclass(frozen=True)
 class KLTParams:
-    window_px: int = 15
+    # On small objects a window reaching past the silhouette takes in the static background, and the track lags the
+    # object: the rotation is under-estimated. 15 -> 9 px took an untuned 512 px corpus's rotation median from 2.6
+    # to 2.4 degrees and its estimated / true angle from 0.93 to 0.96, at a third of the tracking time
+    # (docs/extraction.md).
+    window_px: int = 9
     pyramid_levels: int = 3
     forward_backward_max_px: float = 1.0  # a step whose backward track misses its start by more is unreliable
     iterations: int = 30

@@ -95,13 +95,21 @@ class VideoTruth:
                            self.visible_pixels[(obj, k0)])
 
 
+RATIO_MIN_DEG = 10.0  # below it an angle ratio is mostly noise
+
+
 def trajectory_errors(gt: Reexpressed, positions, quaternions_xyzw) -> dict[str, np.ndarray]:
     """Per-frame errors of an estimated trajectory against its re-expressed GT: `position_m` (material point; NaN
-    when the object is invisible at the start), `origin_m`, `rotation_deg` (angle of R_est^T R_gt)."""
+    when the object is invisible at the start), `origin_m`, `rotation_deg` (angle of R_est^T R_gt), and
+    `rotation_ratio`, the estimated rotation angle over the true one where the object has turned at least
+    `RATIO_MIN_DEG` from the start (NaN elsewhere): under 1, the rotation is under-estimated."""
     p = np.asarray(positions, dtype=np.float64)
     r = quaternion_xyzw_to_matrix(quaternions_xyzw)
+    true_angle = geodesic_deg(gt.rotations)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(true_angle >= RATIO_MIN_DEG, geodesic_deg(r) / true_angle, np.nan)
     out = {"origin_m": np.linalg.norm(p - gt.origin_positions, axis=1),
-           "rotation_deg": geodesic_deg(np.swapaxes(r, -1, -2) @ gt.rotations)}
+           "rotation_deg": geodesic_deg(np.swapaxes(r, -1, -2) @ gt.rotations), "rotation_ratio": ratio}
     out["position_m"] = (np.full(len(p), np.nan) if gt.positions is None
                          else np.linalg.norm(p - gt.positions, axis=1))
     return out
