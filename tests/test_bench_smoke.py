@@ -8,6 +8,9 @@ Benches left out, each already exits non-zero when its run breaks:
   test is allowed. A cheap run would need an in-process server option (prefect_test_harness).
 - fault_matrix.py: ten cases, each an ingest through the CLI on a fresh lake (a few minutes); it has no smaller
   size. It would need a `--cases` selection to run one class here.
+- ingest_scaleout.py: a `prefect server start`, two Dask clusters of separate scheduler and worker processes and
+  three CLI ingests of a synthetic corpus of the four datasets (minutes at its smallest corpus); the path it
+  measures is tested in tests/test_flows.py (an existing Dask cluster's rows).
 - compare_mixtures.py: synthesises and ingests a corpus of 90 actions per dataset, then pre-trains, post-trains and
   evaluates four mixtures (tens of minutes). It would need its corpus size, `--min-episodes` and training steps
   all turned down at once, e.g. a `--smoke` preset of CALIBRATED.
@@ -66,7 +69,7 @@ SMOKE = {
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
         [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +\d+$"]),
 }
-EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "compare_mixtures.py"}
+EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "ingest_scaleout.py", "compare_mixtures.py"}
 HELPERS = {"corpus_units.py"}  # imported by benches, not one itself
 
 

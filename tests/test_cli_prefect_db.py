@@ -22,13 +22,16 @@ def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
 
 
 def test_concurrent_ephemeral_runs_use_their_own_databases(small_corpus, tmp_path):
+    """Two concurrent ingests, one through a process pool: the pool's process reports to its run's server and starts
+    none of its own (flows/runners.py: shared_api)."""
     source = tmp_path / "src" / "hdepic"
     shutil.copytree(small_corpus / "hdepic", source)
     env = _env(tmp_path)
     procs = [subprocess.Popen([sys.executable, "-m", "egolake.cli", "ingest", "--lake", str(tmp_path / f"lake{i}"),
-                               "--shards", "2", "--camera-motion", "slam", "--source", f"hdepic={source}"],
+                               "--shards", "2", "--camera-motion", "slam", "--source", f"hdepic={source}",
+                               "--runner", runner],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for i in range(2)]
+             for i, runner in enumerate(("threads:2", "processes:1"))]
     databases = set()
     deadline = time.time() + 900
     while any(p.poll() is None for p in procs) and time.time() < deadline:
@@ -36,7 +39,7 @@ def test_concurrent_ephemeral_runs_use_their_own_databases(small_corpus, tmp_pat
         time.sleep(0.1)
     outputs = [p.communicate(timeout=60)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outputs
-    assert all("Starting temporary server" in out for out in outputs), "both ran on an ephemeral server"
+    assert [out.count("Starting temporary server") for out in outputs] == [1, 1], "each ran on one ephemeral server"
     assert len(databases) == 2, f"one database per process: {databases}"
     assert not (tmp_path / "home" / ".prefect" / "prefect.db").exists(), "the shared database is not used"
     assert not list((tmp_path / "tmp").glob("egolake-prefect-*")), "each process removed its folder at exit"

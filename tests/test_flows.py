@@ -1,17 +1,19 @@
 """The ingest and rerun-failed flows on a real (temporary) Prefect server: faults, reruns, increments,
-concurrency, a killed worker, and the Dask task runner."""
+concurrency, a killed worker, and the Dask task runners (a local cluster and an existing one)."""
+import os
 import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from egolake.lake import Lake
 from flows.ingest import ingest
 from flows.rerun_failed import rerun_failed
-from flows.runners import task_runner
+from flows.runners import check_api, task_runner
 
 SLAM = {"camera_motion": "slam"}
 
@@ -92,16 +94,81 @@ def test_corrupt_input_fails_its_shard_only_and_rerun_failed_repairs_it(prefect_
     assert lake.read_table("episodes").num_rows == _candidates(sources)
 
 
-def test_dask_runner_gives_the_same_rows(prefect_api, sources, tmp_path):
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real `dask scheduler` and one `dask worker`, separate processes as on a cluster (this checkout's Python, its
+    root as cwd and first on PYTHONPATH; the Prefect server from PREFECT_API_URL); the scheduler's port."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (str(root), os.environ.get("PYTHONPATH"))))}
+    dask = str(Path(sys.executable).with_name("dask"))
+    procs = []
+    try:
+        for args in (["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+                      "--dashboard-address", "127.0.0.1:0"],
+                     ["worker", f"tcp://127.0.0.1:{port}", "--nthreads", "1", "--nworkers", "1", "--no-dashboard"]):
+            procs.append(subprocess.Popen([dask, *args], cwd=root, env=env, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL, start_new_session=True))
+        from distributed import Client
+
+        deadline = time.time() + 120
+        while True:
+            try:
+                with Client(f"tcp://127.0.0.1:{port}", timeout=10) as client:
+                    client.wait_for_workers(1, timeout=10)
+                break
+            except (OSError, TimeoutError):
+                assert time.time() < deadline and all(p.poll() is None for p in procs), "the cluster did not start"
+                time.sleep(0.5)
+        yield port
+    finally:
+        for p in reversed(procs):  # each in its own session: the worker's nanny and its process together
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def test_dask_runners_give_the_same_rows(prefect_api, sources, tmp_path, dask_cluster):
+    """A local cluster (dask:2) and an existing one (dask://, workers in processes of their own) commit the rows
+    of the thread pool."""
     rows = {}
-    for runner in ("threads:2", "dask:2"):
-        lake_url = str(tmp_path / runner.replace(":", "-"))
+    for runner in ("threads:2", "dask:2", f"dask://127.0.0.1:{dask_cluster}"):
+        lake_url = str(tmp_path / runner.replace(":", "-").replace("/", ""))
         state = ingest.with_options(task_runner=task_runner(runner))(
             lake=lake_url, sources=sources, num_shards=2, extract=SLAM, return_state=True)
         assert state.is_completed(), state.message
         table = Lake(lake_url).read_table("trajectories").sort_by("clip_id")
         rows[runner] = table.drop_columns(["diagnostics"]).to_pylist()
-    assert rows["threads:2"] == rows["dask:2"]
+    assert rows["threads:2"] == rows["dask:2"] == rows[f"dask://127.0.0.1:{dask_cluster}"]
+
+
+def test_an_existing_dask_cluster_without_a_prefect_server_is_refused(tmp_path, capsys):
+    """Its workers outlive the run and keep the first Prefect server they report to: without PREFECT_API_URL that was
+    one each worker started on the database of the egolake that sent the task, deleted when that egolake exited, so
+    the task runs of every later run on the cluster went nowhere (flows/runners.py: check_api)."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    from egolake.cli import main
+
+    args = ["ingest", "--lake", str(tmp_path / "lake"), "--source", f"hdepic={tmp_path}"]
+    with temporary_settings(restore_defaults={PREFECT_API_URL}):
+        assert main([*args, "--runner", "dask://127.0.0.1:8786"]) == 2
+        err = capsys.readouterr().err
+        assert "an existing Dask cluster needs a Prefect server" in err and "PREFECT_API_URL" in err
+        assert not (tmp_path / "lake").exists(), "refused before anything ran"
+        for runner in ("threads:2", "processes:2", "dask:2"):  # their processes live as long as the run
+            check_api(runner)
+    with temporary_settings(updates={PREFECT_API_URL: "http://127.0.0.1:4200/api"}):
+        check_api("dask://127.0.0.1:8786")
 
 
 def _ingest_process(lake_url, sources):

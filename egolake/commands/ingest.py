@@ -115,9 +115,10 @@ def extract_options(args) -> dict:
 
 
 def _run_flow(flow, runner: str, **params) -> int:
-    from flows.runners import task_runner
+    from flows.runners import shared_api, task_runner
 
-    state = flow.with_options(task_runner=task_runner(runner))(**params, return_state=True)
+    with shared_api(runner):  # tasks in other processes report to this flow's Prefect server
+        state = flow.with_options(task_runner=task_runner(runner))(**params, return_state=True)
     if state.is_completed():
         result = state.result()
         print(f"run {result['run_id']}: {result['units']} units, {result['clips']} clips, "
@@ -131,7 +132,9 @@ def run_ingest(args) -> int:
     from egolake.commands.check_source import refuse_unready
     from egolake.lake import Lake
     from flows.ingest import ingest
+    from flows.runners import check_api
 
+    check_api(args.runner)  # before the preflight, which can take a while
     roots, options, extract = sources(args.source), source_options(args), extract_options(args)
     if not args.skip_check:
         refuse_unready(roots, options, extract, args.fps)
