@@ -45,6 +45,8 @@ DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 ARIA = ("egoexo4d", "hdepic", "nymeria")
 CONFIGS = {
     "default": ExtractConfig(camera_motion="colored-icp"),
+    # what `egolake ingest` runs: the dataset's camera poses where it ships them (slam), colored ICP elsewhere
+    "auto": ExtractConfig(camera_motion="auto"),
     "motion": ExtractConfig(segmenter="motion", camera_motion="colored-icp"),
     # the original's rule with a start mask alone: drop a clip when a frame keeps under half of the start points
     "motion-original": ExtractConfig(segmenter="motion", camera_motion="colored-icp",

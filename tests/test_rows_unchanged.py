@@ -9,9 +9,10 @@ The digest keeps each row's strings, numbers and bools as they are, and each lis
 The digest also keeps the SHA-256 of each dataset's corpus files. The rows are a function of those files, but the
 files are not quite a function of the seed: MuJoCo's offscreen RGB under Mesa's llvmpipe differs by a few levels at
 a few pixels in about one fresh process in six, and more often in later renders of one process (depth, masks and
-annotations are exact), and H.264 spreads those pixels over later frames. So the build runs again in a fresh
-process (up to CORPUS_TRIES times) until its files are those the digest was made on, and fails naming the datasets
-whose files differ when they never are (a change of the generator: rewrite the digest).
+annotations are exact), and H.264 spreads those pixels over later frames. So each dataset's corpus is generated in
+a fresh process of its own, again (up to CORPUS_TRIES times) until its files are those the digest was made on, and
+the test fails naming the dataset whose files differ when they never are (a change of the generator: rewrite the
+digest). The digest is written on the files that two of up to three fresh processes agree on: the common rendering.
 
 A change meant to change rows rewrites the digest (and says why in its commit):
 
@@ -50,42 +51,59 @@ def pinned_intrinsics(video):
     return Intrinsics(f, f, cx, cy)
 
 
-def corpus_files(corpus: Path) -> list[dict]:
-    """One SHA-256 per dataset over its files (relative paths and bytes), in the digest's row form."""
-    rows = []
-    for dataset in SEEDS:
-        h = hashlib.sha256()
-        for path in sorted(p for p in (corpus / dataset).rglob("*") if p.is_file()):
-            h.update(str(path.relative_to(corpus)).encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
-        rows.append({"dataset": dataset, "sha256": h.hexdigest()})
-    return rows
+def dataset_files(corpus: Path, dataset: str) -> dict:
+    """One SHA-256 over a dataset's files (relative paths and bytes), in the digest's row form."""
+    h = hashlib.sha256()
+    for path in sorted(p for p in (corpus / dataset).rglob("*") if p.is_file()):
+        h.update(str(path.relative_to(corpus)).encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+    return {"dataset": dataset, "sha256": h.hexdigest()}
 
 
-class OtherCorpus(Exception):
-    """The generated files are not those the digest was made on (the build's process exits with OTHER_CORPUS)."""
-
-
-OTHER_CORPUS = 3
-
-
-def generate_corpus(corpus: Path, expected: list[dict] | None) -> list[dict]:
-    """The digest's corpus under `corpus` and its files; OtherCorpus when they are not `expected` (None: any)."""
+def generate_dataset(corpus: Path, dataset: str) -> dict:
+    """The digest's corpus of one dataset under `corpus`, and its files."""
     from tasks.synth import FailureRates, generate
 
     # readable failures at their default rates; file-level ones (which fail a whole unit) off
     rates = FailureRates(malformed_annotation=0.0, corrupt_video=0.0)
-    for dataset, seed in SEEDS.items():
-        generate(dataset, corpus, clips=2, seed=seed, rates=rates, actions_per_video=2, pinhole_size=(192, 144),
-                 fisheye_size=192, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
-    made = corpus_files(corpus)
-    if expected is not None and made != expected:
-        raise OtherCorpus(", ".join(m["dataset"] for m, e in zip(made, expected) if m != e))
+    generate(dataset, corpus, clips=2, seed=SEEDS[dataset], rates=rates, actions_per_video=2, pinhole_size=(192, 144),
+             fisheye_size=192, trajectory_hz=100.0, nymeria_15fps_fraction=1.0, progress=False)
+    return dataset_files(corpus, dataset)
+
+
+def _fresh(*arguments: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run([sys.executable, __file__, *arguments], env=env, timeout=900, capture_output=True, text=True)
+
+
+def made_corpus(corpus: Path, expected: list[dict] | None, votes: int = 1) -> list[dict]:
+    """Each dataset's corpus generated under `corpus` in a fresh process of its own, tried again (in another) while
+    its files are not the `expected` ones; without `expected`, the files that `votes` of up to 2 * votes - 1 tries
+    agree on (the common rendering, not a rare one)."""
+    made = []
+    for dataset in SEEDS:
+        want = None if expected is None else next(e["sha256"] for e in expected if e["dataset"] == dataset)
+        seen: dict[str, int] = {}
+        for _ in range(CORPUS_TRIES if want else 2 * votes - 1):
+            done = _fresh("--generate", dataset, str(corpus))
+            if done.returncode != 0:
+                raise AssertionError(f"generating {dataset} failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
+            sha = json.loads(done.stdout.strip().splitlines()[-1])["sha256"]
+            seen[sha] = seen.get(sha, 0) + 1
+            if sha == want or (want is None and seen[sha] >= votes):
+                break
+        else:
+            raise AssertionError(f"the synthetic generator made other {dataset} files than the digest's in "
+                                 f"{sum(seen.values())} fresh processes: a change of the generator rewrites the "
+                                 f"digest (--write)")
+        if want is None:  # the last try made the agreed files
+            want = sha
+        made.append({"dataset": dataset, "sha256": want})
     return made
 
 
-def build_rows(out: Path, expected_corpus: list[dict] | None) -> dict[str, list[dict]]:
-    """The lake rows of the digest's corpus, built under `out` (two actions of one video per dataset), and the
-    corpus's files as `corpus`."""
+def build_rows(out: Path) -> dict[str, list[dict]]:
+    """The lake rows of the digest's corpus generated under `out`/corpus (two actions of one video per dataset), and
+    the corpus's files as `corpus`."""
     from egolake.lake import Lake
     from tasks.curate.episodes import CurationParams
     from tasks.curate.stage import curate_shard, publish_normalization
@@ -93,7 +111,7 @@ def build_rows(out: Path, expected_corpus: list[dict] | None) -> dict[str, list[
     from tasks.ingest.unit import IngestConfig, extract_unit
 
     corpus, lake = out / "corpus", Lake(str(out / "lake"))
-    files = generate_corpus(corpus, expected_corpus)
+    files = [dataset_files(corpus, dataset) for dataset in SEEDS]
     for dataset in SEEDS:
         plan = plan_dataset(lake, dataset, corpus / dataset, 1, "digest")
         for unit in plan.units:
@@ -167,21 +185,15 @@ def differences(expected, actual, where: str = "") -> list[str]:
     return [] if expected == actual else [f"{where}: {expected!r} != {actual!r}"]
 
 
-def made_digest(out: Path, build: Path, expected_corpus: list[dict] | None) -> dict:
-    """The digest of rows built under `build` by a fresh Python process, tried again (in another fresh process:
-    later renders in one process differ more often) while its corpus is not `expected_corpus`."""
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    corpus = [] if expected_corpus is None else ["--corpus", json.dumps(expected_corpus)]
-    for _ in range(CORPUS_TRIES):
-        shutil.rmtree(build, ignore_errors=True)
-        done = subprocess.run([sys.executable, __file__, "--out", str(out), str(build), *corpus], env=env,
-                              timeout=900, capture_output=True, text=True)
-        if done.returncode == 0:
-            return json.loads(out.read_text())
-        if done.returncode != OTHER_CORPUS:
-            raise AssertionError(f"the build failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
-    raise AssertionError(f"the synthetic generator made other files than the digest's in {CORPUS_TRIES} fresh "
-                         f"processes ({done.stdout.strip()}): a change of the generator rewrites the digest (--write)")
+def made_digest(out: Path, build: Path, expected_corpus: list[dict] | None, votes: int = 1) -> dict:
+    """The digest of rows built by a fresh Python process under `build`, on the corpus `made_corpus` generates
+    there."""
+    shutil.rmtree(build, ignore_errors=True)
+    made_corpus(build / "corpus", expected_corpus, votes)
+    done = _fresh("--out", str(out), str(build))
+    if done.returncode != 0:
+        raise AssertionError(f"the build failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
+    return json.loads(out.read_text())
 
 
 def _write(made: dict, path: Path) -> None:
@@ -199,17 +211,13 @@ def test_the_ingest_steps_give_the_rows_of_the_digest(tmp_path):
 
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    if sys.argv[1:2] == ["--out"] and len(sys.argv) in (4, 6):  # the test's build, in its own process
-        expected_corpus = json.loads(sys.argv[5]) if len(sys.argv) == 6 else None
-        try:
-            _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]), expected_corpus)))), Path(sys.argv[2]))
-        except OtherCorpus as other:
-            print(f"other files for {other}")
-            sys.exit(OTHER_CORPUS)
-    elif sys.argv[1:] == ["--write"]:  # rows of a corpus that a second fresh process makes again
+    if sys.argv[1:2] == ["--generate"] and len(sys.argv) == 4:  # one dataset's corpus, in its own process
+        print(json.dumps(generate_dataset(Path(sys.argv[3]), sys.argv[2])))
+    elif sys.argv[1:2] == ["--out"] and len(sys.argv) == 4:  # the rows of the generated corpus, in its own process
+        _write(json.loads(json.dumps(digest(build_rows(Path(sys.argv[3]))))), Path(sys.argv[2]))
+    elif sys.argv[1:] == ["--write"]:  # rows of the corpus that 2 of up to 3 fresh processes per dataset agree on
         with tempfile.TemporaryDirectory() as tmp:
-            first = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", None)
-            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", first["corpus"])
+            made = made_digest(Path(tmp) / "digest.json", Path(tmp) / "build", None, votes=2)
         DIGEST.parent.mkdir(exist_ok=True)
         _write(made, DIGEST)
         print(f"wrote {DIGEST}: " + ", ".join(f"{t} {len(r)} rows" for t, r in made.items()))

@@ -295,12 +295,14 @@ class _ChainFrames:
 
 
 def _point_set(frames: _ChainFrames, tracker, start: int, uv0: np.ndarray, timings: dict[str, float],
-               tracks: Tracks | None = None) -> _PointSet:
-    """Points uv0 of frame `start` tracked to the clip's end (unless `tracks` already follows them)."""
+               tracks: Tracks | None = None, z: np.ndarray | None = None) -> _PointSet:
+    """Points uv0 of frame `start` tracked to the clip's end (unless `tracks` already follows them, and `z` holds
+    their depths)."""
     if tracks is None:
         with _timed(timings, "track"):
             tracks = tracker.track(frames.clip.frames[start:], uv0)
-    z = np.stack([sample_depth(frames.depth[start + k], tracks.uv[k]) for k in range(len(tracks.uv))])
+    if z is None:
+        z = np.stack([sample_depth(frames.depth[start + k], tracks.uv[k]) for k in range(len(tracks.uv))])
     usable = tracks.visible & np.isfinite(z)
     for k in range(1, len(tracks.uv)):
         usable[k] &= frames.on_mask(start + k, tracks.uv[k])
@@ -371,7 +373,8 @@ def _projected_track(positions: np.ndarray, start_from_camera: np.ndarray, intri
 
 
 def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, object_uv: np.ndarray,
-                 object_tracks: Tracks, start_from_camera: np.ndarray, start_centroid: np.ndarray) -> _Chained:
+                 object_tracks: Tracks, object_z: np.ndarray, start_from_camera: np.ndarray,
+                 start_centroid: np.ndarray) -> _Chained:
     """Occlusion-robust rigid fit over per-frame object masks: the clip's own (oracle), or `_PredictedMasks`.
 
     Differences from the start-mask path (and from the original, which drops a clip as soon as one frame keeps
@@ -396,7 +399,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     fitted[0] = True
     tracked = np.zeros(num_frames, dtype=int)
     tracked[0] = len(object_uv)
-    current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks)
+    current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
     seeded_count = len(object_uv)
     last_good = 0
     for t in range(1, num_frames):
@@ -489,7 +492,7 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
         if per_frame_masks is not None or p.chain_start_mask:
             masks = per_frame_masks if per_frame_masks is not None else _PredictedMasks(
                 clip, depth, mask, motion.start_from_camera, p.predicted_mask_tolerance_m)
-            chained = _chained_fit(clip, backends, depth, masks, object_uv, object_tracks,
+            chained = _chained_fit(clip, backends, depth, masks, object_uv, object_tracks, object_z,
                                    motion.start_from_camera, start_centroid)
             timings["track"] += chained.track_seconds
             timings["rotate"] = timings.get("rotate", 0.0) - chained.track_seconds

@@ -13,7 +13,7 @@ import numpy as np
 from tasks.synth import groundtruth
 from tasks.synth.frames import render_video
 from tasks.synth.layouts import common, ego4d, egoexo4d, hdepic, nymeria
-from tasks.synth.plan import FailureRates, plan_video
+from tasks.synth.plan import HEAD_SWAY_M, FailureRates, plan_video
 
 LAYOUTS = {m.NAME: m for m in (ego4d, egoexo4d, hdepic, nymeria)}
 DATASETS = tuple(LAYOUTS)
@@ -86,7 +86,8 @@ def generate(
     for i in range(n_videos):
         n_actions = min(actions_per_video, clips - i * actions_per_video)
         fps = layout.fps(_rng(seed, ds, i, 0), options)
-        plan = plan_video(_rng(seed, ds, i, 1), i, actions=n_actions, fps=fps, fovy_range=(55.0, 75.0), rates=rates)
+        plan = plan_video(_rng(seed, ds, i, 1), i, actions=n_actions, fps=fps, fovy_range=(55.0, 75.0), rates=rates,
+                          head_sway_m=getattr(layout, "HEAD_SWAY_M", HEAD_SWAY_M))  # a layout may widen the sway
         naming = _rng(seed, ds, i, 2)
         video_id, video_path, depth_dir, mask_dir, extra = layout.name_video(naming, i)
         camera = layout.make_camera(naming, options, plan.fovy_deg)

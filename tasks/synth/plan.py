@@ -74,6 +74,9 @@ class HeadPlan:
     follow: float  # how much gaze follows the hand (0..1)
 
 
+HEAD_SWAY_M = (0.005, 0.02)  # amplitude range of each of the body sway's sinusoids (two per axis)
+
+
 @dataclass
 class VideoPlan:
     index: int
@@ -121,7 +124,8 @@ def _side(rng) -> str:
     return str(rng.choice(["left side", "right side", "far side", "middle"]))
 
 
-def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float, fovy_range, rates: FailureRates) -> VideoPlan:
+def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float, fovy_range, rates: FailureRates,
+               head_sway_m: tuple[float, float] = HEAD_SWAY_M) -> VideoPlan:
     names = list(OBJECTS)
     chosen = [names[i] for i in rng.choice(len(names), size=int(rng.integers(5, 8)), replace=False)]
     occupied: dict[str, np.ndarray] = {}
@@ -206,7 +210,7 @@ def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float
     drift = np.stack(
         [rng.uniform(0.01, 0.04, n_drift), rng.uniform(0.05, 0.35, n_drift), rng.uniform(0, 2 * np.pi, n_drift), np.arange(n_drift) % 3], 1
     )
-    sway = np.stack([rng.uniform(0.005, 0.02, 6), rng.uniform(0.08, 0.4, 6), rng.uniform(0, 2 * np.pi, 6), np.arange(6) % 3], 1)
+    sway = np.stack([rng.uniform(*head_sway_m, 6), rng.uniform(0.08, 0.4, 6), rng.uniform(0, 2 * np.pi, 6), np.arange(6) % 3], 1)
     n_turns = int(rng.poisson(duration / 3.0))
     turns = np.stack(
         [

@@ -15,6 +15,10 @@ from tasks.synth.vocabulary import VERB_BY_LEMMA, phrase, verbs_for
 NAME = "ego4d"
 CAMERA = "pinhole"
 ANNOTATION_KEY = "annotation_uid of the narration (v2/annotations/narration.json)"
+# Real Ego4D videos run for minutes while the wearer walks and leans, and COLMAP, which calibrates them, needs that
+# baseline between views; a 10 s video with the Aria sets' 0.5-2 cm sway gives it none (COLMAP registered 2-8 of 24
+# frames on every video of a fresh seed). Leaning 3-8 cm per sinusoid gives it the baseline (22-24 of 24).
+HEAD_SWAY_M = (0.03, 0.08)
 DEVICES = ("GoPro Hero 8", "GoPro Hero Black 7", "Vuzix Blade", "Pupil Invisible", "Weeview")
 
 

@@ -1,0 +1,106 @@
+"""Extraction yield over fresh seeds: the share of clean clips (no injected failure) that come out of the real ingest
+path with status 'ok', per dataset and per seed, and the error types of the rest.
+
+For each seed a synthetic corpus without injected failures is generated once (at the demo's sizes by default,
+448 px fisheye and 448x336 pinhole) and cached under --corpora; each configuration of bench/extract_accuracy.py
+(`auto`, what `egolake ingest` runs: dataset poses where they ship, colored ICP elsewhere) is then ingested per
+dataset into a temporary lake and scored against the ground truth.
+
+    MUJOCO_GL=egl .venv/bin/python bench/extract_yield.py --seeds 11,22,33,44,55 --corpora /tmp/yield
+    MUJOCO_GL=egl .venv/bin/python bench/extract_yield.py --seeds 11 --clips 3 --configs auto,klt-15-dense
+
+Exits non-zero when the run breaks (an adapter or a unit fails).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from extract_accuracy import CONFIGS, DATASETS, evaluate, run_ingest  # noqa: E402  (bench/, the script's folder)
+from tasks.synth.plan import FailureRates  # noqa: E402
+
+NO_FAILURES = FailureRates(static_object_narration=0.0, abrupt_camera_motion=0.0, textureless_view=0.0,
+                           malformed_annotation=0.0, corrupt_video=0.0)
+
+
+def corpus_for(seed: int, args) -> Path:
+    """The seed's corpus, generated on first use (a `.done` marker says it is whole)."""
+    folder = args.corpora / f"seed-{seed}-{args.clips}x-{args.fisheye_size}-{args.pinhole_size}"
+    if not (folder / ".done").exists():
+        from tasks.synth import generate
+
+        width, height = (int(x) for x in args.pinhole_size.split("x"))
+        started = time.perf_counter()
+        for dataset in DATASETS:
+            generate(dataset, str(folder), clips=args.clips, seed=seed, rates=NO_FAILURES,
+                     fisheye_size=args.fisheye_size, pinhole_size=(width, height), trajectory_hz=200, progress=False)
+        (folder / ".done").touch()
+        print(f"generated {folder} in {time.perf_counter() - started:.0f} s")
+    return folder
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default="11,22,33,44,55")
+    ap.add_argument("--configs", default="auto", help="of: " + ", ".join(CONFIGS))
+    ap.add_argument("--datasets", default=",".join(DATASETS))
+    ap.add_argument("--clips", type=int, default=3, help="actions per dataset and seed")
+    ap.add_argument("--fisheye-size", type=int, default=448)
+    ap.add_argument("--pinhole-size", default="448x336")
+    ap.add_argument("--corpora", type=Path, default=Path(tempfile.gettempdir()) / "egolake-yield-corpora")
+    args = ap.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    datasets = [d for d in args.datasets.split(",") if d]
+    corpora = {seed: corpus_for(seed, args) for seed in seeds}
+    broken = []
+    for config_name in args.configs.split(","):
+        ok, clean = defaultdict(int), defaultdict(int)  # (dataset, seed) -> count
+        errors: dict[str, Counter] = defaultdict(Counter)
+        positions, rotations = [], []
+        with tempfile.TemporaryDirectory(prefix="extract-yield-") as tmp:
+            for seed, corpus in corpora.items():
+                for dataset in datasets:
+                    try:
+                        lake, recorder, _, _, failed_units = run_ingest(
+                            corpus, dataset, CONFIGS[config_name], Path(tmp) / f"{seed}-{dataset}", 10**6, 2)
+                    except Exception as exc:  # noqa: BLE001 - report, measure the rest, exit non-zero
+                        broken.append(f"{config_name} seed {seed} {dataset}: {type(exc).__name__}: {exc}")
+                        continue
+                    broken += [f"{config_name} seed {seed} {dataset}: {message}" for message in failed_units]
+                    result = evaluate(corpus, dataset, lake, recorder)
+                    ok[dataset, seed], clean[dataset, seed] = len(result["ok"]), len(result["clean"])
+                    errors[dataset].update(result["errors"])
+                    positions += result["position_m"]
+                    rotations += result["rotation_deg"]
+        print(f"\n### {config_name}: clean clips extracted, per seed ({', '.join(map(str, seeds))}) and in all")
+        print("| dataset | " + " | ".join(f"seed {s}" for s in seeds) + " | all | failures |")
+        print("|---|" + "---|" * (len(seeds) + 2))
+        for dataset in datasets + ["overall"]:
+            keys = [k for k in clean if dataset in ("overall", k[0])]
+            total_ok, total = sum(ok[k] for k in keys), sum(clean[k] for k in keys)
+            cells = [f"{sum(ok[k] for k in keys if k[1] == s)}/{sum(clean[k] for k in keys if k[1] == s)}"
+                     for s in seeds]
+            failures = (sum(errors.values(), Counter()) if dataset == "overall" else errors[dataset])
+            share = f"{total_ok}/{total} ({100 * total_ok / total:.0f}%)" if total else "0/0"
+            print(f"| {dataset} | " + " | ".join(cells) + f" | {share} | "
+                  + (", ".join(f"{name} {count}" for name, count in failures.most_common()) or "-") + " |")
+        if positions:
+            pos, rot = np.concatenate(positions) * 1000, np.concatenate(rotations)
+            pos, rot = pos[np.isfinite(pos)], rot[np.isfinite(rot)]
+            print(f"extracted clips: position {np.median(pos):.1f} / {np.percentile(pos, 90):.1f} mm, rotation "
+                  f"{np.median(rot):.2f} / {np.percentile(rot, 90):.2f} deg (median / p90 over frames)")
+    for message in broken:
+        print(f"broken: {message}", file=sys.stderr)
+    return 1 if broken else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
