@@ -58,3 +58,22 @@ def test_klt_drops_points_that_cannot_be_followed():
     tracks = KLTTracker().track(frames, points)
     assert tracks.visible[1].mean() > 0.9
     assert tracks.visible[2].mean() < 0.3
+
+
+def test_klt_steps_inside_the_points_neighbourhood_as_over_the_whole_frame():
+    """Each step builds its pyramids over the crop its points can reach, its corner on the coarsest level's grid:
+    the tracks are those of the whole frame to a few thousandths of a pixel, at a fraction of the pixels."""
+    frames = _translated_frames([3.1, 1.7], num_frames=4, size=(200, 210))
+    region = np.zeros(frames.shape[1:3], dtype=bool)
+    region[85:105, 90:110] = True
+    points = grid_points(region, 60)
+    tracker = KLTTracker()
+    rows, columns, offset = tracker._neighbourhood(points, *frames.shape[1:3])
+    cell = 2 ** tracker.params.pyramid_levels
+    assert offset[0] % cell == 0 and offset[1] % cell == 0 and (rows.stop - rows.start) < frames.shape[1]
+    assert offset[0] <= points[:, 0].min() - tracker.params.window_px * cell
+    whole = type("WholeFrame", (KLTTracker,), {"_neighbourhood": lambda self, p, h, w: (
+        slice(0, h), slice(0, w), np.zeros(2, dtype=int))})()
+    cropped, full = tracker.track(frames, points), whole.track(frames, points)
+    both = cropped.visible & full.visible
+    assert both[1:].mean() > 0.9 and np.abs(cropped.uv - full.uv)[both].max() < 0.01

@@ -37,7 +37,7 @@ SEEDS = {"ego4d": 3, "egoexo4d": 4, "hdepic": 6, "nymeria": 7}
 TABLES = {"clips": ("clip_id",), "rejects": ("dataset", "file", "record", "field", "reason"),
           "trajectories": ("clip_id",), "episodes": ("episode_id",), "norm_stats": ("dataset", "feature")}
 RTOL, ATOL = 1e-6, 1e-9
-CORPUS_TRIES = 6
+CORPUS_TRIES = 10  # a dataset tried alone takes seconds; some datasets render two ways about equally often
 # the Ego4D video's intrinsics are pinned to those the digest was made with, so that the digest follows the
 # extraction only (COLMAP has its own test, test_colmap_intrinsics.py): COLMAP's raw estimate of then, used as it
 # was read before the half-pixel correction (the centred principal point of egolake's convention is 95.5, 71.5)

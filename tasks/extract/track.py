@@ -65,6 +65,7 @@ class KLTTracker:
         uv[0], visible[0] = points, True
         if count == 0:
             return Tracks(uv, visible)
+
         p = self.params
         lk = dict(winSize=(p.window_px, p.window_px), maxLevel=p.pyramid_levels,
                   criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, p.iterations, 0.01))
@@ -75,11 +76,13 @@ class KLTTracker:
             uv[t] = uv[t - 1]
             if len(alive) == 0:
                 continue
-            previous = uv[t - 1, alive].astype(np.float32).reshape(-1, 1, 2)
-            forward, status_f, _ = cv2.calcOpticalFlowPyrLK(gray[t - 1], gray[t], previous, None, **lk)
-            backward, status_b, _ = cv2.calcOpticalFlowPyrLK(gray[t], gray[t - 1], forward, None, **lk)
-            forward, backward = forward.reshape(-1, 2), backward.reshape(-1, 2)
-            round_trip = np.linalg.norm(backward - previous.reshape(-1, 2), axis=1)
+            rows, columns, offset = self._neighbourhood(uv[t - 1, alive], height, width)
+            before, after = gray[t - 1][rows, columns], gray[t][rows, columns]
+            previous = (uv[t - 1, alive] - offset).astype(np.float32).reshape(-1, 1, 2)
+            forward, status_f, _ = cv2.calcOpticalFlowPyrLK(before, after, previous, None, **lk)
+            backward, status_b, _ = cv2.calcOpticalFlowPyrLK(after, before, forward, None, **lk)
+            round_trip = np.linalg.norm(backward.reshape(-1, 2) - previous.reshape(-1, 2), axis=1)
+            forward = forward.reshape(-1, 2) + offset
             inside = (forward[:, 0] >= 0) & (forward[:, 1] >= 0) & (forward[:, 0] <= width - 1) & (
                 forward[:, 1] <= height - 1)
             ok = status_f.ravel().astype(bool) & status_b.ravel().astype(bool) & inside & (
@@ -87,3 +90,15 @@ class KLTTracker:
             uv[t, alive] = forward
             visible[t, alive] = ok
         return Tracks(uv, visible)
+
+    def _neighbourhood(self, points: np.ndarray, height: int, width: int):
+        """The part of the frame a step can reach from `points`: their bounding box grown by the farthest a window
+        can move through the pyramid (window x 2^levels), its corner on the coarsest level's pixel grid so that
+        the cropped pyramids hold the same pixels as the whole frame's. Each call builds its pyramids over this
+        crop only: an object's points need a small part of the frame."""
+        cell = 2 ** self.params.pyramid_levels
+        reach = self.params.window_px * cell
+        left, top = (np.floor(points.min(axis=0)).astype(int) - reach) // cell * cell
+        right, bottom = np.ceil(points.max(axis=0)).astype(int) + reach
+        left, top = max(left, 0), max(top, 0)
+        return slice(top, min(bottom + 1, height)), slice(left, min(right + 1, width)), np.array([left, top])
