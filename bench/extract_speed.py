@@ -5,8 +5,9 @@ trajectory so that a faster setting is never read without its cost.
 It runs the default and the baseline (the default when issue 19 was filed: 15 px KLT windows, the densest object
 grid and, with colored ICP, ICP on every frame) on the same clips in one process, and prints both, with clips per CPU-minute
 (all threads' CPU time) and peak memory; `--profile FILE` writes a cProfile summary of the default's extraction.
+Each figure is the fastest of `--repeats` passes (decode-only too): load from other jobs only slows a pass down.
 Usage: python bench/extract_speed.py [--clips 3] [--frames 30] [--size 240x320] [--segmenter oracle]
-       [--camera-motion colored-icp] [--pixel-stride 1] [--profile FILE]
+       [--camera-motion colored-icp] [--pixel-stride 1] [--repeats 3] [--profile FILE]
 With --segmenter motion it also times the segmenter alone with and without its completion step on the same clips."""
 from __future__ import annotations
 
@@ -33,30 +34,38 @@ from toy_scene import make_clip  # noqa: E402
 STAGES = ("depth", "segment", "track", "register", "rotate")
 
 
-def decode_seconds(frames: np.ndarray, fps: float, folder: Path) -> float:
-    """Encode the clip once, then time decoding it back to RGB arrays."""
+def decode_seconds(frames: np.ndarray, fps: float, folder: Path, repeats: int) -> float:
+    """Encode the clip once, then time decoding it back to RGB arrays: the fastest of `repeats` passes."""
     path = folder / "clip.mp4"
     height, width = frames.shape[1:3]
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
     for frame in frames:
         writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     writer.release()
-    start = time.perf_counter()
-    capture = cv2.VideoCapture(str(path))
-    decoded = 0
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-        decoded += 1
-    capture.release()
-    if decoded != len(frames):
-        raise RuntimeError(f"decoded {decoded} of {len(frames)} frames from {path}")
-    return time.perf_counter() - start
+    passes = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        capture = cv2.VideoCapture(str(path))
+        decoded = 0
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+            decoded += 1
+        capture.release()
+        passes.append(time.perf_counter() - start)
+        if decoded != len(frames):
+            raise RuntimeError(f"decoded {decoded} of {len(frames)} frames from {path}")
+    return min(passes)
 
 
-def measure(toys, backends, decode_total: float) -> dict:
+def measure(toys, backends, decode_total: float, repeats: int) -> dict:
+    """The fastest of `repeats` passes of `one_pass` (a shared machine's load only ever slows a pass down)."""
+    return min((one_pass(toys, backends, decode_total) for _ in range(repeats)), key=lambda r: r["total"])
+
+
+def one_pass(toys, backends, decode_total: float) -> dict:
     """Extract every toy clip with `backends`: per-stage and total wall seconds, CPU seconds (all threads), and
     accuracy against the known trajectory."""
     stage_seconds = {stage: 0.0 for stage in STAGES}
@@ -96,6 +105,7 @@ def main() -> None:
     ap.add_argument("--segmenter", default="oracle")
     ap.add_argument("--camera-motion", default="colored-icp")
     ap.add_argument("--pixel-stride", type=int, default=1, help="colored-icp: lift every n-th pixel")
+    ap.add_argument("--repeats", type=int, default=3, help="time the fastest of this many passes (decode too)")
     ap.add_argument("--profile", type=Path, help="write a cProfile summary of the default's extraction here")
     args = ap.parse_args()
     size = tuple(int(n) for n in args.size.split("x"))
@@ -113,17 +123,17 @@ def main() -> None:
         for index in range(args.clips):
             toy = make_clip(num_frames=args.frames, size=size, seed=index, clip_id=f"bench-{index}")
             toys.append(toy)
-            decode_total += decode_seconds(toy.clip.frames, 20.0, Path(folder))
+            decode_total += decode_seconds(toy.clip.frames, 20.0, Path(folder), args.repeats)
     backends = build_backends(config)
     print(f"extraction bench: {args.clips} clips x {args.frames} frames at {size[1]}x{size[0]}, backends "
           f"{backends.names()}, colored-icp pixel stride {args.pixel_stride}, peak memory so far "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     extract(toys[0].clip, backends)  # one-time costs (lazy imports, first allocations) stay out of the figures
-    new = measure(toys, backends, decode_total)
+    new = measure(toys, backends, decode_total, args.repeats)
     report(f"default (object points {config.pipeline.object_point_spacing_px} px apart" + (
         f", colored ICP only where fewer than {config.colored_icp.icp_below_inliers} tracked background points "
         f"support the tracked fit)" if args.camera_motion == "colored-icp" else ")"), new, args.clips, args.frames)
-    old = measure(toys, build_backends(baseline), decode_total)
+    old = measure(toys, build_backends(baseline), decode_total, args.repeats)
     report("baseline, the same process: 15 px KLT windows, the densest object grid" + (
         ", colored ICP on every frame" if args.camera_motion == "colored-icp" else ""), old, args.clips, args.frames)
     print(f"\ndefault / baseline: {new['total'] / old['total']:.3f}x the time, tracking "

@@ -39,17 +39,20 @@ def project(points: np.ndarray, k: Intrinsics) -> np.ndarray:
 def sample_depth(depth: np.ndarray, uv: np.ndarray, max_relative_step: float = 0.05) -> np.ndarray:
     """Bilinear depth at sub-pixel positions (N, 2); NaN outside the image, where a neighbour is unknown, or across
     a depth discontinuity (neighbours differing by more than `max_relative_step` of the nearest), because blending
-    an object's depth with the table behind it yields a point on neither."""
-    height, width = depth.shape
-    u, v = uv[:, 0], uv[:, 1]
+    an object's depth with the table behind it yields a point on neither. A stack of depth images (T, H, W) takes
+    positions (T, N, 2): frame t's points on frame t, in one pass."""
+    height, width = depth.shape[-2:]
+    u, v = uv[..., 0], uv[..., 1]
     inside = (u >= 0) & (v >= 0) & (u <= width - 1) & (v <= height - 1)
     u0 = np.clip(np.floor(u).astype(int), 0, width - 2)
     v0 = np.clip(np.floor(v).astype(int), 0, height - 2)
     du, dv = np.clip(u - u0, 0, 1), np.clip(v - v0, 0, 1)
-    corners = np.stack([depth[v0, u0], depth[v0, u0 + 1], depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]], axis=1)
-    weights = np.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], axis=1)
+    frame = () if depth.ndim == 2 else (np.arange(len(depth))[:, None],)  # each point's own frame
+    corners = np.stack([depth[(*frame, v0, u0)], depth[(*frame, v0, u0 + 1)], depth[(*frame, v0 + 1, u0)],
+                        depth[(*frame, v0 + 1, u0 + 1)]], axis=-1)
+    weights = np.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], axis=-1)
     with np.errstate(invalid="ignore"):
-        known = np.all(np.isfinite(corners) & (corners > 0), axis=1)
-        smooth = (corners.max(axis=1) - corners.min(axis=1)) <= max_relative_step * corners.min(axis=1)
-        z = np.sum(corners * weights, axis=1)
+        known = np.all(np.isfinite(corners) & (corners > 0), axis=-1)
+        smooth = (corners.max(axis=-1) - corners.min(axis=-1)) <= max_relative_step * corners.min(axis=-1)
+        z = np.sum(corners * weights, axis=-1)
     return np.where(inside & known & smooth, z, np.nan)

@@ -156,14 +156,14 @@ def projected_background(uv0: np.ndarray, depth: np.ndarray, start_from_camera: 
     `tolerance_m` + 2%), so that the hand or the object passing in front hides it as it would a tracked point."""
     points = backproject(uv0, sample_depth(depth[0], uv0), intrinsics)
     uv = np.zeros((len(depth), len(uv0), 2))
-    visible = np.zeros((len(depth), len(uv0)), dtype=bool)
+    z = np.zeros((len(depth), len(uv0)))
     for t in range(len(depth)):
         camera = transform_points(np.linalg.inv(start_from_camera[t]), points)
-        z = camera[:, 2]
+        z[t] = camera[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv[t] = np.where((z > 0)[:, None], project(camera, intrinsics), -1.0)
-            seen = sample_depth(depth[t], uv[t])
-            visible[t] = (z > 0) & (np.abs(seen - z) <= tolerance_m + 0.02 * z)
+            uv[t] = np.where((z[t] > 0)[:, None], project(camera, intrinsics), -1.0)
+    with np.errstate(invalid="ignore"):
+        visible = (z > 0) & (np.abs(sample_depth(depth, uv) - z) <= tolerance_m + 0.02 * z)
     return Tracks(uv, visible)
 
 
@@ -302,7 +302,7 @@ def _point_set(frames: _ChainFrames, tracker, start: int, uv0: np.ndarray, timin
         with _timed(timings, "track"):
             tracks = tracker.track(frames.clip.frames[start:], uv0)
     if z is None:
-        z = np.stack([sample_depth(frames.depth[start + k], tracks.uv[k]) for k in range(len(tracks.uv))])
+        z = sample_depth(frames.depth[start:], tracks.uv)
     usable = tracks.visible & np.isfinite(z)
     for k in range(1, len(tracks.uv)):
         usable[k] &= frames.on_mask(start + k, tracks.uv[k])
@@ -390,8 +390,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     the start surface centroid moved by M(t)."""
     p, tracker, num_frames = backends.config.pipeline, backends.tracker, clip.num_frames
     predicted = isinstance(masks, _PredictedMasks)
-    grown = None if predicted else np.stack([cv2.dilate(m.astype(np.uint8), disk(p.mask_slack_px)) > 0
-                                             for m in masks])
+    grown = None if predicted else np.asarray(masks, dtype=bool) if p.mask_slack_px == 0 else np.stack(
+        [cv2.dilate(m.astype(np.uint8), disk(p.mask_slack_px)) > 0 for m in masks])
     frames = _ChainFrames(clip, depth, start_from_camera, grown)
     timings = {"track": 0.0}
     motion = np.tile(np.eye(4), (num_frames, 1, 1))  # object motion in start-camera coordinates, M(0) = I
@@ -462,7 +462,7 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
                                         else object_uv)
         object_tracks = tracks.select(slice(0, len(object_uv)))
         # Depth at every tracked object point; a point counts in frame t if tracked and its depth is usable.
-        object_z = np.stack([sample_depth(depth[t], object_tracks.uv[t]) for t in range(clip.num_frames)])
+        object_z = sample_depth(depth, object_tracks.uv)
         usable = object_tracks.visible & np.isfinite(object_z)
         needed = max(p.min_object_points, int(np.ceil(p.min_kept_fraction * len(object_uv))))
         worst = int(np.argmin(usable.sum(axis=1)))
