@@ -10,9 +10,10 @@ The digest also keeps the SHA-256 of each dataset's corpus files. The rows are a
 files are not quite a function of the seed: MuJoCo's offscreen RGB under Mesa's llvmpipe differs by a few levels at
 a few pixels in about one fresh process in six, and more often in later renders of one process (depth, masks and
 annotations are exact), and H.264 spreads those pixels over later frames. So each dataset's corpus is generated in
-a fresh process of its own, again (up to CORPUS_TRIES times) until its files are those the digest was made on, and
-the test fails naming the dataset whose files differ when they never are (a change of the generator: rewrite the
-digest). The digest is written on the files that two of up to three fresh processes agree on: the common rendering.
+a fresh process of its own, again (up to CORPUS_TRIES times) until its files are those the digest was made on; a
+dataset whose files never are still passes when its rows are the digest's (some renderings do not reach the rows),
+and fails saying so when they are not (a change of the generator: rewrite the digest). The digest is written on the
+files that two of up to three fresh processes agree on: the common rendering.
 
 A change meant to change rows rewrites the digest (and says why in its commit):
 
@@ -77,8 +78,9 @@ def _fresh(*arguments: str) -> subprocess.CompletedProcess:
 
 def made_corpus(corpus: Path, expected: list[dict] | None, votes: int = 1) -> list[dict]:
     """Each dataset's corpus generated under `corpus` in a fresh process of its own, tried again (in another) while
-    its files are not the `expected` ones; without `expected`, the files that `votes` of up to 2 * votes - 1 tries
-    agree on (the common rendering, not a rare one)."""
+    its files are not the `expected` ones (after CORPUS_TRIES the last files stay: their rows may still be the
+    digest's); without `expected`, the files that `votes` of up to 2 * votes - 1 tries agree on (the common
+    rendering, not a rare one)."""
     made = []
     for dataset in SEEDS:
         want = None if expected is None else next(e["sha256"] for e in expected if e["dataset"] == dataset)
@@ -92,12 +94,9 @@ def made_corpus(corpus: Path, expected: list[dict] | None, votes: int = 1) -> li
             if sha == want or (want is None and seen[sha] >= votes):
                 break
         else:
-            raise AssertionError(f"the synthetic generator made other {dataset} files than the digest's in "
-                                 f"{sum(seen.values())} fresh processes: a change of the generator rewrites the "
-                                 f"digest (--write)")
-        if want is None:  # the last try made the agreed files
-            want = sha
-        made.append({"dataset": dataset, "sha256": want})
+            if want is None:
+                raise AssertionError(f"no two of {sum(seen.values())} fresh processes made the same {dataset} files")
+        made.append({"dataset": dataset, "sha256": sha})  # the files the last try left
     return made
 
 
@@ -201,11 +200,24 @@ def _write(made: dict, path: Path) -> None:
                                         + "\n]" for t, rows in made.items()) + "\n}\n")
 
 
+def of_dataset(digest_rows: dict, dataset: str) -> dict:
+    return {table: [r for r in rows if r["dataset"] == dataset] for table, rows in digest_rows.items()}
+
+
 def test_the_ingest_steps_give_the_rows_of_the_digest(tmp_path):
     expected = json.loads(DIGEST.read_text())
     made = made_digest(tmp_path / "digest.json", tmp_path / "build", expected["corpus"])
     assert set(SEEDS) == {r["dataset"] for r in made["trajectories"] if r["status"] == "ok"}
-    found = differences(expected, made)
+    found = []
+    for dataset in SEEDS:
+        (files,) = of_dataset(made, dataset)["corpus"]
+        other = files != of_dataset(expected, dataset)["corpus"][0]
+        rows = differences({t: of_dataset(expected, dataset)[t] for t in TABLES},
+                           {t: of_dataset(made, dataset)[t] for t in TABLES}, dataset)
+        if rows and other:  # a rendering the digest was not made on, CORPUS_TRIES times: say so with the rows
+            rows.insert(0, f"{dataset}: its files were not the digest's in {CORPUS_TRIES} fresh processes (a change "
+                           f"of the generator: rewrite the digest with --write)")
+        found += rows  # other files with the digest's rows: that rendering does not reach this dataset's rows
     assert not found, f"{len(found)} differences from {DIGEST.name}, e.g.:\n" + "\n".join(found[:20])
 
 
