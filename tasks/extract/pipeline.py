@@ -162,9 +162,14 @@ def projected_background(uv0: np.ndarray, depth: np.ndarray, start_from_camera: 
         z[t] = camera[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             uv[t] = np.where((z[t] > 0)[:, None], project(camera, intrinsics), -1.0)
+    return Tracks(uv, (z > 0) & depth_agrees(sample_depth(depth, uv), z, tolerance_m))
+
+
+def depth_agrees(seen: np.ndarray, z: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Whether the depth a frame shows at a point's pixel is the point's own depth z, within `tolerance_m` + 2% of z
+    (False where the frame shows no depth): else something is in front of it, or it is behind what is seen."""
     with np.errstate(invalid="ignore"):
-        visible = (z > 0) & (np.abs(sample_depth(depth, uv) - z) <= tolerance_m + 0.02 * z)
-    return Tracks(uv, visible)
+        return np.abs(seen - z) <= tolerance_m + 0.02 * z
 
 
 def _check_background(tracks: Tracks, clip: ClipInput, p: PipelineParams) -> None:
@@ -261,8 +266,7 @@ class _PredictedMasks:
         inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < width) & (uv[:, 1] < height) & (camera[:, 2] > 0)
         uv, z = uv[inside], camera[inside, 2]
         seen = self.depth[t][uv[:, 1], uv[:, 0]]
-        with np.errstate(invalid="ignore"):
-            agree = np.abs(seen - z) <= self.tolerance_m + 0.02 * z
+        agree = depth_agrees(seen, z, self.tolerance_m)
         mask = np.zeros((height, width), np.uint8)
         mask[uv[agree, 1], uv[agree, 0]] = 1
         self.masks[t] = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, disk(1)) > 0  # splatting leaves pinholes
@@ -448,7 +452,7 @@ def extract(clip: ClipInput, backends: Backends) -> Extraction:
     with _timed(timings, "track"):
         object_uv = object_points(mask, depth[0], p)
         occupied = mask | (clip.hand_masks[0] if clip.hand_masks is not None else False)
-        background_region = cv2.dilate(occupied.astype(np.uint8), disk(p.background_margin_px)) == 0
+        background_region = ~_grown(occupied.astype(np.uint8), disk(p.background_margin_px), p.background_margin_px)
         background_uv = grid_points(background_region, p.max_background_points)
         background_uv = background_uv[np.isfinite(sample_depth(depth[0], background_uv))]
         if len(object_uv) < p.min_object_points:
