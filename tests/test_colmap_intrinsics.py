@@ -37,3 +37,27 @@ def test_the_same_frames_give_the_same_estimate_and_the_cache_returns_it(video, 
     assert len(list((tmp_path / "cache" / "colmap").iterdir())) == 1
     monkeypatch.setattr(colmap, "estimate_from_frames", None)  # a second call must read the cache
     assert colmap.estimate_video_intrinsics(source) == estimated == first[0]
+
+
+@pytest.fixture(scope="module")
+def dead_end_video(tmp_path_factory):
+    """The fixture's video with the small head sway of the Aria sets (0.5-2 cm): COLMAP's first initial pair on it
+    is a dead end (2 of 24 frames registered, focal 178 px for 117.5), so `multiple_models` off dropped it."""
+    from tasks.synth import plan
+    from tasks.synth.layouts import ego4d
+
+    root = tmp_path_factory.mktemp("colmap-dead-end")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(ego4d, "HEAD_SWAY_M", plan.HEAD_SWAY_M)
+        generate("ego4d", root, clips=2, seed=3, rates=FailureRates(malformed_annotation=0.0, corrupt_video=0.0),
+                 actions_per_video=2, pinhole_size=(192, 144), trajectory_hz=50.0, progress=False)
+    (truth,) = pq.read_table(root / "ground_truth" / "ego4d" / "videos.parquet").to_pylist()
+    return root / "ego4d" / truth["video_uri"], truth
+
+
+def test_a_dead_end_first_model_is_followed_by_another_initial_pair(dead_end_video):
+    path, truth = dead_end_video
+    intrinsics, info = colmap.estimate_from_frames(colmap.sample_frames(path))
+    assert info["models"] >= 2  # the first initial pair registered too few frames; COLMAP tried another
+    assert info["registered"] == info["sampled"] == 24  # measured: 24 (the dead end: 2)
+    assert intrinsics.fx == pytest.approx(truth["fx"], rel=0.02)  # measured: -0.19 %

@@ -81,7 +81,13 @@ def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intri
         options = pycolmap.IncrementalPipelineOptions()
         options.random_seed = seed
         options.num_threads = 1  # deterministic
-        options.multiple_models = False
+        # COLMAP's first initial pair can be a dead end: its two-view bundle adjustment moves the shared focal
+        # length far off (865 px for a true 294 on one synthetic video) and no third frame registers. With
+        # multiple_models off COLMAP stops there, however small that model is, and the video was dropped (2-4 of
+        # 24 frames); on, it starts again from another initial pair until all frames but one are registered or
+        # its trials run out, and the largest model is kept below (the MIN_REGISTERED rule unchanged). A video
+        # whose first model registers 23 or 24 frames gets exactly the estimate it got before.
+        options.multiple_models = True
         (tmp / "sparse").mkdir()
         reconstructions = pycolmap.incremental_mapping(database, images, tmp / "sparse", options)
         if not reconstructions:
@@ -92,7 +98,8 @@ def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intri
             raise NoInitialPairError(f"COLMAP registered only {best.num_reg_images()} of {len(frames)} sampled frames")
         camera = next(iter(best.cameras.values()))
         info = {"model": CAMERA_MODEL, "params": [float(v) for v in camera.params],
-                "registered": int(best.num_reg_images()), "sampled": len(frames), "points": int(best.num_points3D())}
+                "registered": int(best.num_reg_images()), "sampled": len(frames), "points": int(best.num_points3D()),
+                "models": len(reconstructions)}
         return intrinsics_from_colmap(info["params"]), info
 
 
