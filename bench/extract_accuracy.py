@@ -10,10 +10,18 @@ Figures per dataset and overall, on clean actions (GT `failures` empty) of the c
   material point and against the object origin; rotation error (geodesic, degrees);
 - camera-motion removal error (start_from_camera vs GT camera poses; translation mm, rotation deg), recorded from
   the same run by wrapping the ingest stage's `extract` (the trajectories table does not carry the poses);
-- Ego4D: COLMAP focal length error (clips.intrinsics fx vs GT videos.fx) per video.
+- Ego4D: COLMAP focal length error (clips.intrinsics fx vs GT videos.fx) per video;
+- windows (stage 1's bounds, the clips row's t_start / t_end: refined around a narration time, or the dataset's
+  segment) against the GT action's [t_start, t_end], over every clean clip whatever its extraction status:
+  coverage = |window & true| / |true|; share of clips with coverage >= 90 %, median coverage, and clips whose
+  window overlaps another GT action of the same video (a neighbour's motion included). `--windows-only` runs
+  stage 1 alone (decode + bounds, no COLMAP, no extraction) for every config given.
 
     MUJOCO_GL=egl .venv/bin/python bench/extract_accuracy.py --corpus /tmp/corpus512 --videos 3
     MUJOCO_GL=egl .venv/bin/python bench/extract_accuracy.py --clips 6 --fisheye-size 512   # generates one
+    .venv/bin/python bench/extract_accuracy.py --corpus C --windows-only --configs window-v1,default,motion-v1,motion
+    # a corpus whose actions are under a second apart (generate(..., action_spacing=0.3)):
+    MUJOCO_GL=egl .venv/bin/python bench/extract_accuracy.py --clips 9 --action-spacing 0.3 --windows-only
 
 Exits non-zero when the run breaks: an adapter fails, or a unit fails without a corrupted video in it.
 """
@@ -33,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from corpus_units import extract_units  # noqa: E402  (bench/, the script's folder)
 from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
+from tasks.extract.action import NarrationBoundsParams  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
 from tasks.extract.track import KLTParams  # noqa: E402
@@ -57,6 +66,13 @@ CONFIGS = {
     # the tracking of session 7: 15 px KLT windows, object points as dense as the 800-point cap allows
     "klt-15-dense": ExtractConfig(camera_motion="colored-icp", klt=KLTParams(window_px=15),
                                   pipeline=PipelineParams(object_point_spacing_px=1)),
+    # stage 1 before issue 18's window study: the oracle masks' motion measured by their eroded interior's flow,
+    # from the first to the last active step of the window
+    "window-v1": ExtractConfig(camera_motion="colored-icp", narration_bounds=NarrationBoundsParams(
+        mask_summary="interior", max_pause_s=float("inf"))),
+    # mask-free with the span around the narration time (the default keeps first-to-last there)
+    "motion-pause": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                                  narration_bounds=NarrationBoundsParams(mask_free_max_pause_s=0.6)),
 }
 
 
@@ -99,11 +115,89 @@ def run_ingest(corpus: Path, dataset: str, config: ExtractConfig, lake_root: Pat
     return lake, recorder, time.perf_counter() - started, len(clips), broken
 
 
+COVERAGE_OK = 0.9  # issue 18: a window covers >= 90 % of the true motion span in >= 90 % of clips
+
+
+def window_scores(truth: CorpusTruth, clips: list[dict]) -> list[dict]:
+    """Per clean clip: its window (clips row t_start / t_end) against its GT action's [t_start, t_end]: `coverage`
+    (|window & true| / |true|), `late` / `early` (s the window starts after / ends before the true span; negative:
+    it holds more), `neighbour_s` (the longest overlap with another GT action of the same video; > 0: a neighbour's
+    motion is in the window)."""
+    actions_of = defaultdict(dict)
+    for action in truth.actions.values():  # one row per annotation (Ego4D: per pass), one action per index
+        actions_of[action["video_id"]][action["action_index"]] = action
+    out = []
+    for clip in clips:
+        if not truth.is_clean(clip["clip_id"]):
+            continue
+        action = truth.actions[clip["clip_id"]]
+        lo, hi = float(clip["t_start"]), float(clip["t_end"])
+        t0, t1 = float(action["t_start"]), float(action["t_end"])
+        neighbour = max((min(hi, o["t_end"]) - max(lo, o["t_start"]) for k, o in actions_of[action["video_id"]].items()
+                         if k != action["action_index"]), default=0.0)
+        out.append({"clip_id": clip["clip_id"], "object": action["object"], "bounds": clip.get("bounds"),
+                    "coverage": max(0.0, min(hi, t1) - max(lo, t0)) / (t1 - t0), "late": lo - t0, "early": t1 - hi,
+                    "neighbour_s": max(0.0, neighbour), "window": (lo, hi), "true": (t0, t1)})
+    return out
+
+
+def window_line(name: str, scores: list[dict]) -> str:
+    if not scores:
+        return f"| {name:<9} | 0 | - | - | - | - |"
+    coverage = np.array([s["coverage"] for s in scores])
+    neighbours = [s["neighbour_s"] for s in scores if s["neighbour_s"] > 0]
+    late, early = max(s["late"] for s in scores), max(s["early"] for s in scores)
+    return (f"| {name:<9} | {len(scores):3d} | {int((coverage >= COVERAGE_OK).sum()):3d} "
+            f"({100 * np.mean(coverage >= COVERAGE_OK):3.0f}%) | {100 * np.median(coverage):5.1f}% / "
+            f"{100 * coverage.min():5.1f}% | {len(neighbours):2d}" + (f" (max {max(neighbours):.2f} s)" if neighbours else "")
+            + f" | {late:+.2f} / {early:+.2f} |")
+
+
+WINDOW_HEADER = ("| dataset   | clips | coverage >= 90 % | coverage median / min | with a neighbour | latest start / "
+                 "earliest end s |\n|---|---|---|---|---|---|")
+
+
+def window_clip_line(score: dict) -> str:
+    (lo, hi), (t0, t1) = score["window"], score["true"]
+    return (f"{score['clip_id'][:8]} {score['object']:<12} window {lo:6.2f}-{hi:6.2f} true {t0:6.2f}-{t1:6.2f} "
+            f"coverage {100 * score['coverage']:5.1f}%" + (f" NEIGHBOUR {score['neighbour_s']:.2f} s"
+                                                          if score["neighbour_s"] > 0 else ""))
+
+
+def refine_only(corpus: Path, dataset: str, config: ExtractConfig, max_videos: int, target_fps: float = 15.0
+                ) -> list[dict]:
+    """Stage 1 alone, as the ingest path runs it (the same decoding, masks and bounds backend): the clips rows with
+    the refined bounds, without COLMAP or extraction (the intrinsics are a placeholder: bounds do not use them)."""
+    from tasks.camera.pinhole import Intrinsics
+    from tasks.extract.action import build_action
+    from tasks.video.decode import open_video
+
+    candidates = list_candidates(dataset, corpus / dataset)
+    action = build_action(config)
+    rows = []
+    for video_id in sorted(candidates.videos)[:max_videos]:
+        video = candidates.videos[video_id]
+        if video.unreadable:
+            continue
+        shared = ingest_unit.VideoClips(video, target_fps, Intrinsics(1.0, 1.0, 0.0, 0.0),
+                                        object_masks=config.reads_object_masks)
+        try:
+            with open_video(video.path, video.fps) as windows:
+                for clip in sorted((c for c in candidates.clips if c["video_id"] == video_id),
+                                   key=lambda c: c["t_start"]):
+                    clip_in = shared.clip_input(windows, clip, None)
+                    rows.append(ingest_unit._refine_bounds(action, clip_in, clip)[1])
+        except Exception as exc:  # noqa: BLE001 - a corrupted video: its clips have no window
+            print(f"  {dataset} {video_id[:8]}: {type(exc).__name__}: {str(exc)[:80]}")
+    return rows
+
+
 def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict:
     truth = CorpusTruth(corpus, dataset)
     trajectories = lake.read_table("trajectories", dataset=dataset).to_pylist()
     clips = {r["clip_id"]: r for r in lake.read_table("clips", dataset=dataset).to_pylist()}
     out = defaultdict(list)
+    out["windows"] = window_scores(truth, list(clips.values()))
     errors = defaultdict(int)
     for row in trajectories:
         if not truth.is_clean(row["clip_id"]):
@@ -195,6 +289,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--fisheye-size", type=int, default=512)
     ap.add_argument("--pinhole-size", default="480x360")
+    ap.add_argument("--action-spacing", type=float, default=1.0,
+                    help="when generating: < 1 puts actions closer together (0.3: under a second apart)")
+    ap.add_argument("--windows-only", action="store_true",
+                    help="stage 1 alone: score the refined windows, no extraction (fast)")
     args = ap.parse_args(argv)
     datasets = [d for d in args.datasets.split(",") if d]
 
@@ -208,13 +306,27 @@ def main(argv=None) -> int:
             started = time.perf_counter()
             for dataset in datasets:
                 generate(dataset, str(corpus), clips=args.clips, seed=args.seed, fisheye_size=args.fisheye_size,
-                         pinhole_size=(width, height), trajectory_hz=200, progress=False)
+                         pinhole_size=(width, height), trajectory_hz=200, progress=False,
+                         action_spacing=args.action_spacing)
             print(f"generated {corpus} in {time.perf_counter() - started:.0f} s")
         print(f"corpus {corpus}: {args.videos} videos per dataset; GT re-expressed at each trajectory's start frame")
         broken = []
         for config_name in args.configs.split(","):
             config = CONFIGS[config_name]
             names = [d for d in datasets if config_name != "slam" or d in ARIA]
+            if args.windows_only:
+                print(f"\n### {config_name} windows: segmenter={config.segmenter} "
+                      f"narration_bounds={config.narration_bounds}\n{WINDOW_HEADER}")
+                scores = {d: window_scores(CorpusTruth(corpus, d), refine_only(corpus, d, config, args.videos))
+                          for d in names}
+                for dataset in names:
+                    print(window_line(dataset, scores[dataset]))
+                print(window_line("overall", [s for d in names for s in scores[d]]))
+                if args.per_clip:
+                    for dataset in names:
+                        for score in scores[dataset]:
+                            print(f"  {dataset} {window_clip_line(score)}")
+                continue
             results, speed = {}, []
             for dataset in list(names):
                 try:
@@ -239,12 +351,18 @@ def main(argv=None) -> int:
             overall = merge(list(results.values()))
             print(summary_line("overall", overall))
             print(ratio_line(overall))
+            print(f"  windows (stage 1 bounds vs GT [t_start, t_end], all clean clips):\n{WINDOW_HEADER}")
+            for dataset in names:
+                print(window_line(dataset, results[dataset]["windows"]))
+            print(window_line("overall", overall["windows"]))
             for dataset in names:
                 if results[dataset]["errors"]:
                     print(f"  {dataset} failures: {results[dataset]['errors']}")
                 if args.per_clip:
                     for line in results[dataset]["clip_lines"]:
                         print(f"  {dataset} {line}")
+                    for score in results[dataset]["windows"]:
+                        print(f"  {dataset} {window_clip_line(score)}")
             for dataset, num_clips, frames, seconds, stage in speed:
                 stages = ", ".join(f"{k} {v:.1f}" for k, v in stage.items())
                 print(f"  speed {dataset}: {num_clips} clips in {seconds:.0f} s (ingest incl. decode/COLMAP), "

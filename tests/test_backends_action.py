@@ -233,6 +233,31 @@ def test_narration_trims_the_window_to_the_object_motion():
         bounds = backend.refine(dataclasses.replace(window, mask=evidence))
         assert bounds.valid
         assert bounds.t_start == pytest.approx(11.25, abs=0.15) and bounds.t_end == pytest.approx(12.75, abs=0.15)
+        # the whole true motion span (frames 30..50) is inside
+        assert bounds.t_start <= times[30] and bounds.t_end >= times[50]
+
+
+def test_bench_window_scores_coverage_and_neighbours():
+    import sys
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from extract_accuracy import window_scores
+
+    def action(index, t0, t1, failures=()):
+        return {"clip_id": f"c{index}", "video_id": "v", "action_index": index, "object": "cup", "t_start": t0,
+                "t_end": t1, "failures": list(failures)}
+
+    actions = {a["clip_id"]: a for a in (action(0, 1.0, 3.0), action(1, 4.0, 5.0), action(2, 6.0, 7.0, ["x"]))}
+    truth = SimpleNamespace(actions=actions, is_clean=lambda c: not actions[c]["failures"])
+    clips = [{"clip_id": "c0", "t_start": 1.2, "t_end": 4.5, "bounds": "refined"},  # starts 0.2 s late, takes in c1
+             {"clip_id": "c1", "t_start": 3.05, "t_end": 5.2, "bounds": "refined"},  # clear of c0 by 0.05 s
+             {"clip_id": "c2", "t_start": 0.0, "t_end": 9.0, "bounds": "refined"}]  # not clean: not scored
+    first, second = window_scores(truth, clips)
+    assert first["coverage"] == pytest.approx(0.9) and first["neighbour_s"] == pytest.approx(0.5)
+    assert first["late"] == pytest.approx(0.2) and first["early"] == pytest.approx(-1.5)
+    assert second["coverage"] == pytest.approx(1.0) and second["neighbour_s"] == pytest.approx(0.0)
 
 
 def test_narration_keeps_segments_and_still_windows():
@@ -272,3 +297,73 @@ def test_trim_clip_slices_everything_alike():
     assert part.intrinsics == clip.intrinsics and part.clip_id == clip.clip_id
     with pytest.raises(ExtractionError, match="holds 1 frame"):
         trim_clip(clip, Bounds(float(clip.timestamps[2]), float(clip.timestamps[2])))
+
+
+def _two_motions(motion=(26, 41), pause=None, neighbour_gap_steps=12):
+    """Energy over a 4 s window at 15 fps (60 steps; the narration time, the window's centre, at step 30): the
+    narrated motion on steps [motion), with a rest on steps [pause) inside it, and a neighbour's motion, larger,
+    from `neighbour_gap_steps` after it to the window's end."""
+    times = 10.0 + np.arange(61) / 15.0
+    energy = np.full(60, 0.05)
+    energy[motion[0]:motion[1]] = 3.0
+    if pause:
+        energy[pause[0]:pause[1]] = 0.05
+    energy[motion[1] + neighbour_gap_steps:] = 4.0
+    return times, energy
+
+
+def test_trim_to_motion_keeps_the_narrated_motion_and_not_a_neighbours():
+    times, energy = _two_motions()  # the neighbour moves from 0.8 s after the narrated motion
+    params = NarrationBoundsParams(padding_s=0.0)
+    t_start, t_end, _ = trim_to_motion(times, energy, params)
+    assert (t_start, t_end) == pytest.approx((times[26], times[41]))
+    # the rule before issue 18 (first to last active step) took the neighbour in, to the window's end
+    t_start, t_end, _ = trim_to_motion(times, energy, dataclasses.replace(params, max_pause_s=np.inf))
+    assert (t_start, t_end) == pytest.approx((times[26], times[60]))
+    # a narration time given inside the neighbour's motion picks the neighbour (3-step smoothing: one step early)
+    t_start, t_end, _ = trim_to_motion(times, energy, params, t_narration=float(times[56]))
+    assert (t_start, t_end) == pytest.approx((times[52], times[60]))
+    # with padding the window still stops short of the neighbour
+    t_start, t_end, _ = trim_to_motion(times, energy)
+    assert (t_start, t_end) == pytest.approx((times[26] - 0.25, times[41] + 0.25)) and t_end < times[52]
+
+
+def test_trim_to_motion_bridges_the_rest_the_narration_time_falls_in():
+    # a lift: up, 0.8 s held at the top (longer than max_pause_s, holding the narration time), down
+    times, energy = _two_motions(motion=(20, 45), pause=(28, 40))
+    t_start, t_end, _ = trim_to_motion(times, energy, NarrationBoundsParams(padding_s=0.0))
+    assert (t_start, t_end) == pytest.approx((times[20], times[45]))
+    # a rest shorter than max_pause_s away from the narration time is bridged too
+    energy = np.full(60, 0.05)
+    energy[24:33] = 3.0
+    energy[37:45] = 3.0  # 4 steps (0.27 s) of rest between them, after the narration time
+    t_start, t_end, _ = trim_to_motion(times, energy, NarrationBoundsParams(padding_s=0.0))
+    assert (t_start, t_end) == pytest.approx((times[23], times[46]))
+
+
+def test_narration_time_of_clipped_windows():
+    from tasks.extract.action import narration_time
+
+    assert narration_time(10.0 + np.arange(61) / 15.0) == pytest.approx(12.0)
+    assert narration_time(np.arange(31) / 15.0) == pytest.approx(0.0)  # a narration at 0 s: [0, 2 s]
+    assert narration_time(np.arange(46) / 15.0) == pytest.approx(1.0)  # at 1 s: [0, 3 s]
+    assert narration_time(50.0 + np.arange(46) / 15.0) == pytest.approx(52.0)  # clipped at the video's end
+
+
+def test_mask_centroid_energy_sees_a_small_object_the_interior_misses():
+    # a 2x2 px object moving (2, 1) px per step on its own during steps 10..19, the camera panning 1 px per step
+    frames, _ = _moving_patch_video(num_frames=30, active=(10, 20), camera_px=(1.0, 0.0))
+    masks = np.zeros(frames.shape[:3], bool)
+    for t in range(len(frames)):
+        shift = min(max(t - 10, 0), 10)
+        x, y = 40 - t + 2 * shift, 50 + shift
+        frames[t, y:y + 2, x:x + 2] = 255
+        masks[t, y:y + 2, x:x + 2] = True
+    params = NarrationBoundsParams(analysis_max_side=96)  # no downscaling: the 2x2 mask has no eroded interior
+    centroid = motion_energy(frames, masks, params=params)
+    interior = motion_energy(frames, masks, params=dataclasses.replace(params, mask_summary="interior"))
+    assert np.all(interior == 0.0)
+    assert centroid[10:20] == pytest.approx(np.hypot(2.0, 1.0), abs=0.2)
+    assert np.all(centroid[:10] < 0.2) and np.all(centroid[20:] < 0.2)
+    with pytest.raises(BackendError, match="mask_summary"):
+        motion_energy(frames, masks, params=dataclasses.replace(params, mask_summary="area"))

@@ -36,7 +36,8 @@ from tasks.extract.clip import ClipInput
 class ActionWindow:
     """A decoded candidate window. frames (T, H, W, 3) uint8 RGB, timestamps (T,) s. `from_segment`: the bounds are a
     dataset's action segment (not a window around a narration time). Optional motion evidence: `mask` (H, W) or
-    (T, H, W) bool of the object, `flow_magnitude` (T-1, H, W) or (T-1,) per-step motion."""
+    (T, H, W) bool of the object, `flow_magnitude` (T-1, H, W) or (T-1,) per-step motion. `t_narration`: the
+    narration time (None: where the adapters' window rule puts it, `narration_time`)."""
 
     clip_id: str
     narration: str
@@ -46,6 +47,7 @@ class ActionWindow:
     from_segment: bool = False
     mask: np.ndarray | None = None
     flow_magnitude: np.ndarray | None = None
+    t_narration: float | None = None
 
     @classmethod
     def from_clip(cls, clip: ClipInput, narration: str, from_segment: bool = False) -> "ActionWindow":
@@ -90,8 +92,11 @@ class NarrationBoundsParams:
     relative_threshold: float = 0.3  # active: energy above baseline + this share of (peak - baseline)
     min_peak_px: float = 0.5  # a peak under this (px per step at analysis scale) is no motion: keep the window
     padding_s: float = 0.25  # kept on both sides of the active span
+    max_pause_s: float = 0.6  # the span around the narration time stops at a longer rest (inf: first to last active)
+    mask_free_max_pause_s: float = float("inf")  # the same without per-frame object masks (image-wide motion)
     min_duration_s: float = 0.5  # the original's shortest trajectory (11 frames at 20 fps)
     mask_dilation_px: int = 15  # the start-frame mask grows this much (analysis scale): the object moves off it
+    mask_summary: str = "centroid"  # per-frame masks: "centroid" (their centroid's own motion) | "interior" (flow)
 
 
 def _gray_small(frames: np.ndarray, max_side: int) -> tuple[list[np.ndarray], float]:
@@ -103,12 +108,15 @@ def _gray_small(frames: np.ndarray, max_side: int) -> tuple[list[np.ndarray], fl
 
 def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magnitude: np.ndarray | None = None,
                   params: NarrationBoundsParams = NarrationBoundsParams()) -> np.ndarray:
-    """(T-1,) motion per step. With `flow_magnitude` given it is used directly (averaged over the mask when there is
-    one). Otherwise dense flow between consecutive (downscaled) frames minus the affine flow field that explains most
-    of it (`camera_flow`, a cheap stand-in for the camera's own motion), summarised by its 90th percentile inside
-    the object's per-frame mask, or inside the dilated start-frame mask when only that is known (the object moves
-    off it, and the dilation takes in background), or without a mask by its 95th percentile over the image (the
-    manipulated object covers a small part of it)."""
+    """(T-1,) motion per step, px per step at analysis scale. With `flow_magnitude` given it is used directly
+    (averaged over the mask when there is one). Otherwise dense flow between consecutive (downscaled) frames minus
+    the affine flow field that explains most of it (`camera_flow`, a cheap stand-in for the camera's own motion).
+    With per-frame masks (`mask_summary` "centroid"): how far the mask's centroid, taken at full resolution, moves
+    beyond what that camera field moves it (0 where the object is hidden); "interior": the median residual flow of
+    the mask's eroded interior, which a small object's mask (an egg, a pen: a few pixels at analysis scale) does
+    not have. With the start-frame mask only: the 90th percentile inside it, dilated (the object moves off it, and
+    the dilation takes in background); without a mask the 95th percentile over the image (the manipulated object
+    covers a small part of it)."""
     if flow_magnitude is not None:
         flow_magnitude = np.asarray(flow_magnitude, dtype=np.float64)
         if flow_magnitude.ndim == 1:
@@ -119,8 +127,12 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
         masks = np.broadcast_to(mask[:len(flow_magnitude)] if mask.ndim == 3 else mask, flow_magnitude.shape)
         return np.array([m[s].mean() if s.any() else 0.0 for m, s in zip(flow_magnitude, masks)])
     gray, scale = _gray_small(frames, params.analysis_max_side)
-    regions = None
-    if mask is not None:
+    regions = centroids = None
+    if params.mask_summary not in ("centroid", "interior"):
+        raise BackendError(f"narration_bounds.mask_summary {params.mask_summary!r}: choose centroid or interior")
+    if mask is not None and np.ndim(mask) == 3 and params.mask_summary == "centroid":
+        centroids = [_centroid(m) for m in np.asarray(mask, bool)]
+    elif mask is not None:
         size = gray[0].shape[::-1]
         stack = np.asarray(mask, bool)
         if stack.ndim == 3:
@@ -142,7 +154,14 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
     per_frame_percentile = 50 if mask is not None and np.ndim(mask) == 3 else 90
     for k in range(len(frames) - 1):
         flow = dis.calc(gray[k], gray[k + 1], None).reshape(-1, 2).astype(np.float64)
-        residual = np.linalg.norm(flow - camera_flow(design, flow), axis=1)
+        model = camera_model(design, flow)
+        if centroids is not None:
+            a, b = centroids[k], centroids[k + 1]
+            if a is not None and b is not None:
+                camera = np.array([a[0] * scale, a[1] * scale, 1.0]) @ model
+                energy[k] = float(np.linalg.norm((b - a) * scale - camera))
+            continue
+        residual = np.linalg.norm(flow - design @ model, axis=1)
         if regions is not None:
             region = regions[k].ravel() & regions[k + 1].ravel()
             energy[k] = np.percentile(residual[region], per_frame_percentile) if region.any() else 0.0
@@ -151,10 +170,20 @@ def motion_energy(frames: np.ndarray, mask: np.ndarray | None = None, flow_magni
     return energy
 
 
+def _centroid(mask: np.ndarray) -> np.ndarray | None:
+    """(x, y) of a mask's pixels, None when it is empty."""
+    rows, cols = np.nonzero(mask)
+    return np.array([cols.mean(), rows.mean()]) if len(rows) else None
+
+
 def camera_flow(design: np.ndarray, flow: np.ndarray, stride: int = 3) -> np.ndarray:
-    """The camera-induced part of a dense flow, (P, 2): an affine motion field fitted by least squares on a pixel
-    subsample, refitted once on the pixels it explains best (half of them), so that the moving object and the hand
-    do not pull it."""
+    """The camera-induced part of a dense flow, (P, 2): `camera_model`'s affine field at every pixel."""
+    return design @ camera_model(design, flow, stride)
+
+
+def camera_model(design: np.ndarray, flow: np.ndarray, stride: int = 3) -> np.ndarray:
+    """(3, 2) affine motion field ([u, v, 1] @ model = flow) fitted by least squares on a pixel subsample, refitted
+    once on the pixels it explains best (half of them), so that the moving object and the hand do not pull it."""
     sample = np.arange(0, len(flow), stride)
     a, b = design[sample], flow[sample]
     model = np.linalg.lstsq(a, b, rcond=None)[0]
@@ -162,14 +191,42 @@ def camera_flow(design: np.ndarray, flow: np.ndarray, stride: int = 3) -> np.nda
     keep = error <= np.median(error)
     if keep.sum() >= 6:
         model = np.linalg.lstsq(a[keep], b[keep], rcond=None)[0]
-    return design @ model
+    return model
+
+
+def narration_time(timestamps: np.ndarray) -> float:
+    """Where the narration time lies in a window the adapters built around it ([t - 2 s, t + 2 s), clipped to the
+    video): the window's centre, or 2 s from the end that was not clipped when the window is short (a narration
+    within 2 s of the video's start or end)."""
+    from tasks.adapters.base import WINDOW_AFTER_S, WINDOW_BEFORE_S
+
+    first, last = float(timestamps[0]), float(timestamps[-1])
+    step = float(np.median(np.diff(timestamps))) if len(timestamps) > 1 else 0.0
+    if last - first < WINDOW_BEFORE_S + WINDOW_AFTER_S - 2 * step:
+        if first <= step:  # clipped at the video's start
+            return max(first, last - WINDOW_AFTER_S)
+        return min(last, first + WINDOW_BEFORE_S)  # clipped at its end
+    return 0.5 * (first + last)
+
+
+def _runs(active: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) step of each run of consecutive True."""
+    edges = np.diff(np.concatenate([[0], active.astype(np.int8), [0]]))
+    return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1))
 
 
 def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
-                   params: NarrationBoundsParams = NarrationBoundsParams()) -> tuple[float, float, str]:
-    """(t_start, t_end, detail): the contiguous span of steps around the motion peak whose (3-step smoothed) energy
-    exceeds the threshold, padded, at least `min_duration_s`, inside the window. Without a clear peak the whole
-    window is kept."""
+                   params: NarrationBoundsParams = NarrationBoundsParams(),
+                   t_narration: float | None = None) -> tuple[float, float, str]:
+    """(t_start, t_end, detail): the steps whose (3-step smoothed) energy exceeds the threshold, around the
+    narration time (`narration_time` of the window unless given), padded, at least `min_duration_s`, inside the
+    window. Without a clear peak the whole window is kept.
+
+    Around the narration time: the run of active steps that holds it, or, when it falls in a rest, the runs on both
+    sides of that rest (the narrated action's own pause: a lift holds the object up, a tilt holds it tilted); then
+    outwards over every rest shorter than `max_pause_s` (a manipulation pauses and resumes: grasp, carry, place),
+    stopping at a longer one: the hand moving on to a neighbouring action. `max_pause_s` inf: from the first to the
+    last active step of the window (the rule before issue 18, which took in a neighbour's motion)."""
     timestamps = np.asarray(timestamps, dtype=np.float64)
     first, last = float(timestamps[0]), float(timestamps[-1])
     energy = np.asarray(energy, dtype=np.float64)
@@ -181,9 +238,26 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
         return first, last, f"no motion above {params.min_peak_px} px/step: window kept"
     baseline = float(np.percentile(smooth, 20))
     active = smooth >= baseline + params.relative_threshold * (smooth[peak] - baseline)
-    # from the first to the last active step: a manipulation's motion pauses and resumes (grasp, carry, place),
-    # so the contiguous run around the peak alone would cut most of it off
-    lo, hi = int(np.argmax(active)), int(len(active) - 1 - np.argmax(active[::-1]))
+    runs = _runs(active)
+    if np.isfinite(params.max_pause_s):
+        t_n = narration_time(timestamps) if t_narration is None else float(t_narration)
+        begin = [float(timestamps[lo]) for lo, _ in runs]
+        end = [float(timestamps[hi + 1]) for _, hi in runs]
+        holding = [i for i in range(len(runs)) if begin[i] <= t_n <= end[i]]
+        before = [i for i in range(len(runs)) if end[i] < t_n]
+        after = [i for i in range(len(runs)) if begin[i] > t_n]
+        if holding:
+            a = b = holding[0]
+        elif before and after:
+            a, b = before[-1], after[0]
+        else:  # the narration time lies outside every motion: the nearest one
+            a = b = (before[-1] if before else after[0])
+        while b + 1 < len(runs) and begin[b + 1] - end[b] < params.max_pause_s:
+            b += 1
+        while a > 0 and begin[a] - end[a - 1] < params.max_pause_s:
+            a -= 1
+        runs = runs[a:b + 1]
+    lo, hi = int(runs[0][0]), int(runs[-1][1])
     t_start = max(first, timestamps[lo] - params.padding_s)
     t_end = min(last, timestamps[hi + 1] + params.padding_s)
     if t_end - t_start < params.min_duration_s:
@@ -206,7 +280,12 @@ class NarrationBounds:
             return Bounds(float(times[0]), float(times[-1]), True, "dataset segment" if window.from_segment else
                           "window too short to refine")
         energy = motion_energy(window.frames, window.mask, window.flow_magnitude, self.params)
-        t_start, t_end, detail = trim_to_motion(times, energy, self.params)
+        params = self.params
+        if window.mask is None or np.ndim(window.mask) != 3:
+            # without the object's own masks the energy is the image's (hand, camera residual, other objects): its
+            # rests do not part two actions, and the span around the narration time cut the narrated one
+            params = dataclasses.replace(params, max_pause_s=params.mask_free_max_pause_s)
+        t_start, t_end, detail = trim_to_motion(times, energy, params, window.t_narration)
         return Bounds(t_start, t_end, True, detail)
 
 

@@ -60,10 +60,12 @@ def generate(
     fisheye_size: int = 320,
     trajectory_hz: float = 1000.0,
     nymeria_15fps_fraction: float = 0.3,
+    action_spacing: float = 1.0,
     progress: bool = True,
 ) -> SynthSummary:
     """Write `clips` actions of `dataset` in its real layout under `out_dir/<dataset>/`, with ground truth under
-    `out_dir/ground_truth/<dataset>/`. Videos hold `actions_per_video` actions each. Same seed, same bytes."""
+    `out_dir/ground_truth/<dataset>/`. Videos hold `actions_per_video` actions each. Same seed, same bytes.
+    `action_spacing` < 1 puts consecutive actions closer together (`plan.plan_video`; 1.0: the default corpus)."""
     if dataset not in LAYOUTS:
         raise ValueError(f"unknown dataset {dataset!r}; choose from {', '.join(DATASETS)}")
     if clips < 1 or actions_per_video < 1:
@@ -87,7 +89,8 @@ def generate(
         n_actions = min(actions_per_video, clips - i * actions_per_video)
         fps = layout.fps(_rng(seed, ds, i, 0), options)
         plan = plan_video(_rng(seed, ds, i, 1), i, actions=n_actions, fps=fps, fovy_range=(55.0, 75.0), rates=rates,
-                          head_sway_m=getattr(layout, "HEAD_SWAY_M", HEAD_SWAY_M))  # a layout may widen the sway
+                          head_sway_m=getattr(layout, "HEAD_SWAY_M", HEAD_SWAY_M),  # a layout may widen the sway
+                          action_spacing=action_spacing)
         naming = _rng(seed, ds, i, 2)
         video_id, video_path, depth_dir, mask_dir, extra = layout.name_video(naming, i)
         camera = layout.make_camera(naming, options, plan.fovy_deg)

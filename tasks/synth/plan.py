@@ -125,7 +125,12 @@ def _side(rng) -> str:
 
 
 def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float, fovy_range, rates: FailureRates,
-               head_sway_m: tuple[float, float] = HEAD_SWAY_M) -> VideoPlan:
+               head_sway_m: tuple[float, float] = HEAD_SWAY_M, action_spacing: float = 1.0) -> VideoPlan:
+    """`action_spacing` scales the hand's reach, its return to rest and the pause before the next reach (the same
+    random draws, so 1.0 is the default corpus exactly): consecutive actions' object motions are 1.6-2.8 s apart
+    at 1.0, 0.69-1.05 s at 0.3 (a neighbour's motion then falls inside a +-2 s narration window)."""
+    if action_spacing <= 0:
+        raise ValueError("action_spacing must be > 0")
     names = list(OBJECTS)
     chosen = [names[i] for i in rng.choice(len(names), size=int(rng.integers(5, 8)), replace=False)]
     occupied: dict[str, np.ndarray] = {}
@@ -170,7 +175,7 @@ def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float
         end_rot = rot_z(float(dyaw)) @ rot[obj]
         if motion == "flip":  # a half turn about a horizontal axis keeps the object's resting height
             end_rot = axis_angle(tilt_axis, np.pi) @ end_rot
-        reach_time = rng.uniform(0.6, 0.9)
+        reach_time = rng.uniform(0.6, 0.9) * action_spacing
         duration = {"slide": rng.uniform(1.0, 1.6), "rotate": rng.uniform(1.2, 1.8), "shake": rng.uniform(1.4, 2.0)}.get(motion, rng.uniform(1.4, 2.4))
         others_in_scene = [o for o in chosen if o != obj]
         other = str(rng.choice(others_in_scene)) if others_in_scene else "table"
@@ -178,7 +183,7 @@ def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float
         t_reach = t
         t_start = t_reach + reach_time + 0.15
         t_end = t_start + duration
-        t_free = t_end + 0.15 + rng.uniform(0.5, 0.8)
+        t_free = t_end + 0.15 + rng.uniform(0.5, 0.8) * action_spacing
         action = ActionPlan(
             index=k, obj=obj, verb=verb, motion=motion, tail=tail, hand=str(rng.choice(["right", "left"], p=[0.75, 0.25])),
             t_reach=t_reach, t_start=t_start, t_end=t_end, t_free=t_free,
@@ -201,7 +206,7 @@ def plan_video(rng: np.random.Generator, index: int, *, actions: int, fps: float
         occupied[obj] = end
         rot[obj] = end_rot
         plans.append(action)
-        t = t_free + float(rng.uniform(0.2, 0.8))
+        t = t_free + float(rng.uniform(0.2, 0.8)) * action_spacing
     duration = t + float(rng.uniform(0.3, 0.8))
 
     eye = np.array([rng.uniform(-0.52, -0.42), rng.uniform(-0.08, 0.08), rng.uniform(1.36, 1.5)])
