@@ -16,7 +16,7 @@ from tasks.ingest.poses import camera_poses
 def test_candidates_join_the_ground_truth(small_corpus, dataset):
     found = list_candidates(dataset, small_corpus / dataset)
     actions = ground_truth(small_corpus, dataset, "actions")
-    assert found.rejects == []
+    assert [r for r in found.rejects if r.reason != "second_narration_pass"] == []
     expected = set(actions.clip_id)
     if dataset == "ego4d":  # two narration passes describe each action; the adapter keeps the first pass only
         assert len(found.clips) == len(expected) // 2
@@ -78,6 +78,19 @@ def test_ego4d_accepts_narrations_json_and_rejects_bad_rows(small_corpus, tmp_pa
     bad = next(r for r in found.rejects if r.reason == "malformed_annotation")
     assert bad.file.endswith("narrations.json") and bad.record == f"{video_uid}.narration_pass_1.narrations[0]"
     assert "expected a number, got 'n/a'" in bad.message
+
+
+def test_ego4d_second_pass_is_one_reject_per_video(small_corpus):
+    doc = json.loads((small_corpus / "ego4d" / "v2" / "annotations" / "narration.json").read_text())
+    found = list_candidates("ego4d", small_corpus / "ego4d")
+    second = [r for r in found.rejects if r.reason == "second_narration_pass"]
+    assert sorted(r.video_id for r in second) == sorted(found.videos)
+    for r in second:
+        n = len(doc[r.video_id]["narration_pass_2"]["narrations"])
+        assert (r.record, r.field) == (f"{r.video_id}.narration_pass_2", "narrations")
+        assert r.message.startswith(f"{n} narrations of another annotator") and "narration_pass_1 (used)" in r.message
+    # no clip comes from the second pass
+    assert not [c for c in found.clips if "narration_pass_2" in str(c)]
 
 
 def test_egoexo4d_flag_variants_and_other_aria_camera(small_corpus, tmp_path):

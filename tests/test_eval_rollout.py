@@ -66,3 +66,12 @@ def test_unknown_names_are_user_errors():
     with pytest.raises(EgolakeError, match="unknown task"):
         resolve_tasks("carrot-cup")
     assert [t.name for t in resolve_tasks("onion-bowl, carrot-pot")] == ["onion-bowl", "carrot-pot"]
+
+
+def test_on_step_sees_every_action_before_it_is_applied():
+    runner = RolloutRunner("expert")
+    spec = plan_rollouts(["carrot-pot"], 1, run_seed=3)[0]
+    seen = []
+    result = runner.run(spec, on_step=lambda env, action: seen.append((env.steps, float(action[6]))))
+    assert [s for s, _ in seen] == list(range(result.steps))  # called at steps 0..n-1, before each env.step
+    assert result.grasped and min(g for _, g in seen) < 0.5  # the expert's close command is among them

@@ -236,16 +236,17 @@ def test_colmap_cache_is_written_inside_its_folder_only(monkeypatch, tmp_path):
 
     # a cache entry that is a symlink out of the cache folder is neither read nor written through
     good = SimpleNamespace(dataset="ego4d", video_id="vid1", fingerprint="f0", path=tmp_path / "v.mp4")
-    (tmp_path / "cache" / "colmap").mkdir(parents=True)
+    entry = tmp_path / "cache" / "colmap" / f"ego4d-vid1-f0-v{colmap.ESTIMATOR_VERSION}.json"
+    entry.parent.mkdir(parents=True)
     (tmp_path / "elsewhere.json").write_text("{}")
-    (tmp_path / "cache" / "colmap" / "ego4d-vid1-f0.json").symlink_to(tmp_path / "elsewhere.json")
+    entry.symlink_to(tmp_path / "elsewhere.json")
     with pytest.raises(UnsafePathError, match="outside the source root"):
         colmap.estimate_video_intrinsics(good)
     assert (tmp_path / "elsewhere.json").read_text() == "{}"
 
-    (tmp_path / "cache" / "colmap" / "ego4d-vid1-f0.json").unlink()
+    entry.unlink()
     assert colmap.estimate_video_intrinsics(good).fx == 100.0
-    assert (tmp_path / "cache" / "colmap" / "ego4d-vid1-f0.json").is_file()
+    assert entry.is_file()
 
 
 # ---------------------------------------------------------------- the HD-EPIC narrations pickle

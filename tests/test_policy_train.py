@@ -12,7 +12,7 @@ from tasks.policy.config import preset
 from tasks.policy.data import (MixtureDataset, Source, action_chunk, load_source, normalize, parse_source,
                                random_shift, to_model_images)
 from tasks.policy.tokenizer import make_tokenizer
-from tasks.policy.train import TrainConfig, train
+from tasks.policy.train import TrainConfig, learning_rate, train
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +110,15 @@ def test_checkpoint_round_trip(datasets, tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), original.state_dict().values()))
     assert set(loaded.norm_stats) == {"robot", "ego"}
     assert [s["weight"] for s in loaded.manifest["sources"]] == [1.0, 0.5]
+
+
+def test_learning_rate_schedules():
+    constant = TrainConfig(data=[], out="", steps=100, lr=1e-3, warmup_steps=10)
+    assert [learning_rate(constant, s) for s in (0, 4, 9, 50, 99)] == pytest.approx([1e-4, 5e-4, 1e-3, 1e-3, 1e-3])
+    cosine = TrainConfig(data=[], out="", steps=110, lr=1e-3, lr_schedule="cosine", warmup_steps=10)
+    assert [learning_rate(cosine, s) for s in (0, 9, 10, 60, 110)] == pytest.approx([1e-4, 1e-3, 1e-3, 5e-4, 0.0])
+    with pytest.raises(Exception, match="unknown --lr-schedule"):
+        learning_rate(TrainConfig(data=[], out="", lr_schedule="linear"), 0)
 
 
 def test_resume_reproduces_the_uninterrupted_run(datasets, tmp_path):

@@ -32,7 +32,10 @@ def register(sub) -> None:
     p.add_argument("--tasks", default="all", help="'all' of the suite or comma-separated tasks, e.g. carrot-pot")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=8, help="global batch per optimizer step (default %(default)s)")
-    p.add_argument("--lr", type=float, default=5e-5, help="constant learning rate (paper: 5e-5)")
+    p.add_argument("--lr", type=float, default=5e-5, help="peak learning rate (paper: 5e-5)")
+    p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"),
+                   help="every training run's: constant (the paper's), or cosine decay to 0 after the warm-up")
+    p.add_argument("--warmup-steps", type=int, default=0, help="linear warm-up steps of every training run")
     p.add_argument("--train-vision", action="store_true",
                    help="also train the VLM's vision tower (the random-initialized VLMs of tiny and small)")
     p.add_argument("--shift", type=int, default=0, metavar="PX", help="image augmentation: random translation")
@@ -65,6 +68,7 @@ def run(args) -> int:
     settings = Settings(preset=args.preset, pretrain_steps=args.pretrain_steps, posttrain_steps=args.posttrain_steps,
                         demos_per_task=args.demos_per_task, rollouts=args.rollouts, seed=args.seed,
                         tasks=tuple(t.name for t in tasks), batch=args.batch, lr=args.lr,
+                        lr_schedule=args.lr_schedule, warmup_steps=args.warmup_steps,
                         workers=args.workers, bridge_per_task=args.bridge_per_task,
                         train_vision=args.train_vision, shift=args.shift,
                         vlm=str(Path(args.vlm).resolve()) if args.vlm else None,

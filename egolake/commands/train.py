@@ -31,7 +31,10 @@ def _add_training_options(p, *, pretrain: bool) -> None:
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch", type=int, default=8, help="global batch per optimizer step (default %(default)s)")
     p.add_argument("--grad-accum", type=int, default=1)
-    p.add_argument("--lr", type=float, default=5e-5, help="constant learning rate (paper: 5e-5)")
+    p.add_argument("--lr", type=float, default=5e-5, help="peak learning rate (paper: 5e-5)")
+    p.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"),
+                   help="constant (the paper's), or cosine: warm-up, then a cosine decay to 0 at --steps")
+    p.add_argument("--warmup-steps", type=int, default=0, help="linear warm-up steps (default: none)")
     p.add_argument("--weight-decay", type=float, default=1e-10)
     p.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
     p.add_argument("--chunk", type=int, help="action horizon H (default: the preset's)")
@@ -85,7 +88,8 @@ def training_config(args):
     return TrainConfig(data=[] if mixture else args.data, mixture=mixture, out=args.out, preset=args.preset,
                        init=getattr(args, "init", None),
                        vlm=getattr(args, "vlm", None), steps=args.steps, batch=args.batch, grad_accum=args.grad_accum,
-                       lr=args.lr, weight_decay=args.weight_decay, clip=args.clip, seed=args.seed,
+                       lr=args.lr, lr_schedule=args.lr_schedule, warmup_steps=args.warmup_steps,
+                       weight_decay=args.weight_decay, clip=args.clip, seed=args.seed,
                        save_every=args.save_every, workers=args.workers, device=args.device, chunk=args.chunk,
                        train_vision=args.train_vision, shift=args.shift, resume=args.resume)
 

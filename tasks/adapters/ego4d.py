@@ -3,7 +3,9 @@
 seconds on the full-scale video. No intrinsics are distributed (they are estimated with COLMAP later).
 
 Two annotators narrate the same video (`narration_pass_1`, `narration_pass_2`); we take the first pass that has
-narrations so that one action does not become two clips.
+narrations so that one action does not become two clips, and record each other pass with narrations as one
+`second_narration_pass` reject of the video (the passes' timestamps differ by annotator, so no rule pairs their
+entries safely; a pass-2 entry is a duplicate of a pass-1 one, not another action).
 """
 from __future__ import annotations
 
@@ -76,6 +78,12 @@ def list_candidates(root: Path) -> Candidates:
             result.reject_video(exc, video_uid)
             continue
         result.videos[video_uid] = source
+        for other in PASSES:
+            unused = (passes.get(other) or {}).get("narrations") if other != pass_name else None
+            if unused:
+                result.reject("second_narration_pass", path, f"{video_uid}.{other}", "narrations",
+                              f"{len(unused)} narrations of another annotator describing the actions of {pass_name} "
+                              "(used); not used, so that one action does not become two clips", video_uid)
         for j, entry in enumerate(entries):
             record = f"{video_uid}.{pass_name}.narrations[{j}]"
             uid = entry.get("annotation_uid") or f"{video_uid}:{pass_name}:{j}"

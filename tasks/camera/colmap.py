@@ -29,6 +29,9 @@ from tasks.errors import NoInitialPairError
 SAMPLED_FRAMES = 24
 MIN_REGISTERED, MIN_REGISTERED_FRACTION = 8, 0.5
 CAMERA_MODEL = "SIMPLE_RADIAL"  # f, cx, cy, k: consumer action cameras are mildly distorted
+# in the cache file's name: a change of the estimation (options, sampling) must not serve estimates or failures of
+# the old one (2: multiple_models, which registers videos whose first initial pair was a dead end)
+ESTIMATOR_VERSION = 2
 
 
 def intrinsics_from_colmap(params) -> Intrinsics:
@@ -105,7 +108,7 @@ def estimate_from_frames(frames: list[np.ndarray], seed: int = 0) -> tuple[Intri
 
 def estimate_video_intrinsics(video) -> Intrinsics:
     """Intrinsics of a `VideoSource` without a camera, cached by the video's fingerprint."""
-    cache = safe_join(_cache_dir(), f"{video.dataset}-{video.video_id}-{video.fingerprint}.json",
+    cache = safe_join(_cache_dir(), f"{video.dataset}-{video.video_id}-{video.fingerprint}-v{ESTIMATOR_VERSION}.json",
                       file=video.path, record=video.video_id, field="video_id")
     if cache.exists():
         info = json.loads(cache.read_text())

@@ -55,6 +55,8 @@ class Settings:
     tasks: tuple[str, ...]
     batch: int = 8
     lr: float = 5e-5
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
     workers: int = 1
     bridge_per_task: int = 25
     train_vision: bool = False
@@ -64,8 +66,9 @@ class Settings:
 
     def training(self) -> dict:
         """What decides a training run's weights besides its data, init and steps (TrainConfig's fields)."""
-        return {"preset": self.preset, "batch": self.batch, "lr": self.lr, "seed": self.seed,
-                "train_vision": self.train_vision, "shift": self.shift, "vlm": self.vlm}
+        return {"preset": self.preset, "batch": self.batch, "lr": self.lr, "lr_schedule": self.lr_schedule,
+                "warmup_steps": self.warmup_steps, "seed": self.seed, "train_vision": self.train_vision,
+                "shift": self.shift, "vlm": self.vlm}
 
     def fingerprinted(self) -> dict:
         """training(), with the VLM named by its weights: a moved folder is the same VLM, a rebuilt one is not."""

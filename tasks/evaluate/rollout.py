@@ -77,7 +77,8 @@ class RolloutRunner:
             self.envs[task] = PickPlaceEnv(TASKS_BY_NAME[task], render_observations=False)
         return self.envs[task]
 
-    def run(self, spec: RolloutSpec) -> RolloutResult:
+    def run(self, spec: RolloutSpec, on_step: Callable[[object, np.ndarray], None] | None = None) -> RolloutResult:
+        """One rollout; `on_step(env, action)` is called before each action is applied (diagnostics)."""
         env = self._env(spec.task)
         observation, info = env.reset(seed=spec.seed)
         self.policy.reset(env, spec.seed)
@@ -88,6 +89,8 @@ class RolloutRunner:
                 observation = env.observation(images=True)
             chunk = np.asarray(self.policy.act(observation, env.task.instruction), dtype=np.float32).reshape(-1, 7)
             for action in chunk:
+                if on_step is not None:
+                    on_step(env, action)
                 observation, _, terminated, truncated, info = env.step(action)
                 if frames is not None:
                     frames.append(env.render("image", VIDEO_SIZE))

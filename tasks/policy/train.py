@@ -42,7 +42,11 @@ class TrainConfig:
     steps: int = 1000
     batch: int = 8  # global batch per optimizer step
     grad_accum: int = 1
-    lr: float = 5e-5  # constant, as the paper
+    lr: float = 5e-5  # peak learning rate (paper: 5e-5, constant)
+    # 'constant' (the paper's fine-tuning), or 'cosine': linear warm-up over `warmup_steps`, then a cosine decay
+    # to 0 at `steps` (openpi's pre-training schedule)
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
     betas: tuple[float, float] = (0.9, 0.95)
     weight_decay: float = 1e-10
     clip: float = 1.0
@@ -61,6 +65,17 @@ class TrainConfig:
         """What decides the run's losses, as JSON stores it (a resume must match them)."""
         kept = {k: v for k, v in asdict(self).items() if k not in ("out", "resume", "workers", "device")}
         return json.loads(json.dumps(kept))
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The learning rate of optimizer step `step` (0-based)."""
+    if cfg.lr_schedule not in ("constant", "cosine"):
+        raise EgolakeError(f"unknown --lr-schedule '{cfg.lr_schedule}'; choose constant or cosine")
+    warm = min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps else 1.0
+    if cfg.lr_schedule == "constant":
+        return cfg.lr * warm
+    progress = min(1.0, max(0, step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.lr * warm * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 @dataclass
@@ -167,6 +182,9 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
     t_start = time.perf_counter()
     for step in range(start_step, cfg.steps):
         t0 = time.perf_counter()
+        lr = learning_rate(cfg, step)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
         step_loss = torch.zeros((), device=device)
         for micro in range(cfg.grad_accum):
             batch = {k: v.to(device, non_blocking=True) for k, v in next(batches).items()}
@@ -182,7 +200,7 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
         if not math.isfinite(loss_value):
             raise EgolakeError(f"loss became {loss_value} at step {step + 1}; lower --lr or check the data")
         elapsed = time.perf_counter() - t0
-        record = {"step": step + 1, "loss": loss_value, "lr": cfg.lr, "grad_norm": float(grad_norm),
+        record = {"step": step + 1, "loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
                   "samples_per_s": cfg.batch / elapsed, "elapsed_s": time.perf_counter() - t_start}
         history.append(record)
         result.losses.append(loss_value)
