@@ -8,13 +8,17 @@ from tasks.camera import colmap
 from tasks.synth import FailureRates, generate
 
 
-@pytest.fixture(scope="module")
-def video(tmp_path_factory):
-    root = tmp_path_factory.mktemp("colmap")
+def one_video(root):
+    """The one video of a seed-3 Ego4D corpus of two actions at 192x144: (path, ground-truth row)."""
     generate("ego4d", root, clips=2, seed=3, rates=FailureRates(malformed_annotation=0.0, corrupt_video=0.0),
              actions_per_video=2, pinhole_size=(192, 144), trajectory_hz=50.0, progress=False)
     (truth,) = pq.read_table(root / "ground_truth" / "ego4d" / "videos.parquet").to_pylist()
     return root / "ego4d" / truth["video_uri"], truth
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    return one_video(tmp_path_factory.mktemp("colmap"))
 
 
 def test_principal_point_is_in_egolake_pixel_centres_and_focal_length_near_the_truth(video):
@@ -46,13 +50,9 @@ def dead_end_video(tmp_path_factory):
     from tasks.synth import plan
     from tasks.synth.layouts import ego4d
 
-    root = tmp_path_factory.mktemp("colmap-dead-end")
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(ego4d, "HEAD_SWAY_M", plan.HEAD_SWAY_M)
-        generate("ego4d", root, clips=2, seed=3, rates=FailureRates(malformed_annotation=0.0, corrupt_video=0.0),
-                 actions_per_video=2, pinhole_size=(192, 144), trajectory_hz=50.0, progress=False)
-    (truth,) = pq.read_table(root / "ground_truth" / "ego4d" / "videos.parquet").to_pylist()
-    return root / "ego4d" / truth["video_uri"], truth
+        return one_video(tmp_path_factory.mktemp("colmap-dead-end"))
 
 
 def test_a_dead_end_first_model_is_followed_by_another_initial_pair(dead_end_video):
