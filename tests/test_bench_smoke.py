@@ -11,6 +11,8 @@ Benches left out, each already exits non-zero when its run breaks:
 - ingest_scaleout.py: a `prefect server start`, two Dask clusters of separate scheduler and worker processes and
   three CLI ingests of a synthetic corpus of the four datasets (minutes at its smallest corpus); the path it
   measures is tested in tests/test_flows.py (an existing Dask cluster's rows).
+- vlm_grounding_probe.py: needs a VLM folder of `egolake vlm-pretrain` (minutes to build even at the tiny preset
+  with the renders); its probe is tested below on data whose answer is known.
 - compare_mixtures.py: synthesises and ingests a corpus of 90 actions per dataset, then pre-trains, post-trains and
   evaluates four mixtures (tens of minutes). It would need its corpus size, `--min-episodes` and training steps
   all turned down at once, e.g. a `--smoke` preset of CALIBRATED.
@@ -21,6 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -65,6 +68,10 @@ SMOKE = {
         ["--sizes", "1000,2000", "--repeat", "1", "--opens", "2"],
         [rf"^plan_units +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}", rf"^catalog refresh +{NUMBER} +{NUMBER} +{NUMBER}",
          rf"^egolake shards +{NUMBER} +{NUMBER} +{NUMBER}", r"^worse than linear: "]),
+    "rollout_diagnostics.py": (
+        ["--policy", "expert", "--rollouts", "1"],
+        [r"^carrot-pot +#0 +score 1\.00 grasped True +closest +\d\.\d cm",
+         rf"^all +1\.000 +4/4 +{NUMBER} cm +4/4 +0/4$"]),
     "synth_speed.py": (
         ["--clips", "1", "--datasets", "nymeria", "--fisheye-size", "160", "--trajectory-hz", "100"],
         [rf"^nymeria +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$", rf"^all +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$"]),
@@ -72,7 +79,8 @@ SMOKE = {
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
         [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +\d+$"]),
 }
-EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "ingest_scaleout.py", "compare_mixtures.py"}
+EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "ingest_scaleout.py", "compare_mixtures.py",
+            "vlm_grounding_probe.py"}
 HELPERS = {"corpus_units.py"}  # imported by benches, not one itself
 
 
@@ -89,3 +97,19 @@ def test_bench_runs_small(script, tmp_path):
     assert done.returncode == 0, f"{script} exited {done.returncode}:\n{done.stderr[-3000:]}"
     missing = [f for f in figures if not re.search(f, done.stdout, re.MULTILINE)]
     assert not missing, f"{script} printed no line matching {missing}:\n{done.stdout[-3000:]}"
+
+
+def test_the_grounding_probe_tells_information_from_none():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("vlm_grounding_probe", BENCH / "vlm_grounding_probe.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(400, 8))
+    y = np.stack([x @ rng.normal(size=8), rng.normal(size=400)], axis=1)  # one target linear in x, one unrelated
+    visible = np.ones_like(y, dtype=bool)
+    visible[::3, 0] = False  # moments where the object is out of view are not scored
+    errors = probe.probe_errors(x, y, visible, ridge=1e-3)
+    assert errors["fit"][0] < 0.01 and errors["held out"][0] < 0.01
+    assert 0.9 < errors["fit"][1] <= 1.0 and errors["held out"][1] > 0.95
