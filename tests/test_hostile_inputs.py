@@ -34,7 +34,8 @@ def _copy_corpus(small_corpus, tmp_path, dataset) -> Path:
 
 
 def _the_reject(found):
-    (reject,) = found.rejects
+    """The one reject the hostile input causes (Ego4D's unused second narration pass is a reject of its own)."""
+    (reject,) = [r for r in found.rejects if r.reason != "second_narration_pass"]
     return reject
 
 
@@ -577,7 +578,7 @@ def test_class2_an_unsafe_id_is_a_committed_reject_and_its_siblings_are_planned(
 
     lake = Lake(tmp_path / "lake")
     plan = plan_dataset(lake, "ego4d", root, 2, run_id="r1")
-    (row,) = lake.read_table("rejects").to_pylist()
+    (row,) = [r for r in lake.read_table("rejects").to_pylist() if r["reason"] != "second_narration_pass"]
     assert (row["reason"], row["file"], row["record"], row["field"]) == (
         "unsafe_path", str(narration_path), "../../outside/evil", "video_uid")
     assert "unsafe path" in row["message"]
