@@ -69,10 +69,16 @@ CONFIGS = {
     # stage 1 before issue 18's window study: the oracle masks' motion measured by their eroded interior's flow,
     # from the first to the last active step of the window
     "window-v1": ExtractConfig(camera_motion="colored-icp", narration_bounds=NarrationBoundsParams(
-        mask_summary="interior", max_pause_s=float("inf"))),
+        mask_summary="interior", max_pause_s=float("inf"), split_at_neighbours=False)),
+    # session 9's windows: the span around the narration time, not yet split halfway to the neighbours
+    "window-v2": ExtractConfig(camera_motion="colored-icp",
+                               narration_bounds=NarrationBoundsParams(split_at_neighbours=False)),
+    "motion-v2": ExtractConfig(segmenter="motion", camera_motion="colored-icp", narration_bounds=NarrationBoundsParams(
+        split_at_neighbours=False, image_motion_trim=True)),
     # mask-free with the span around the narration time (the default keeps first-to-last there)
     "motion-pause": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
-                                  narration_bounds=NarrationBoundsParams(mask_free_max_pause_s=0.6)),
+                                  narration_bounds=NarrationBoundsParams(mask_free_max_pause_s=0.6,
+                                                                         image_motion_trim=True)),
 }
 
 
@@ -182,11 +188,12 @@ def refine_only(corpus: Path, dataset: str, config: ExtractConfig, max_videos: i
         shared = ingest_unit.VideoClips(video, target_fps, Intrinsics(1.0, 1.0, 0.0, 0.0),
                                         object_masks=config.reads_object_masks)
         try:
+            clips = [c for c in candidates.clips if c["video_id"] == video_id]
+            neighbours = ingest_unit.narration_neighbours(clips)
             with open_video(video.path, video.fps) as windows:
-                for clip in sorted((c for c in candidates.clips if c["video_id"] == video_id),
-                                   key=lambda c: c["t_start"]):
+                for clip in sorted(clips, key=lambda c: c["t_start"]):
                     clip_in = shared.clip_input(windows, clip, None)
-                    rows.append(ingest_unit._refine_bounds(action, clip_in, clip)[1])
+                    rows.append(ingest_unit._refine_bounds(action, clip_in, clip, neighbours[clip["clip_id"]])[1])
         except Exception as exc:  # noqa: BLE001 - a corrupted video: its clips have no window
             print(f"  {dataset} {video_id[:8]}: {type(exc).__name__}: {str(exc)[:80]}")
     return rows

@@ -228,9 +228,13 @@ def test_narration_trims_the_window_to_the_object_motion():
     window = ActionWindow("c1", "C picks up the cup", "cup", frames, times)
     backend = build_action(ExtractConfig())
     assert backend.name == "narration"
+    # without any mask the window is kept (the image's motion is not the object's) unless asked to trim by it
+    kept = backend.refine(window)
+    assert (kept.t_start, kept.t_end) == (10.0, times[-1]) and "window kept" in kept.detail
+    image_trim = build_action(ExtractConfig(narration_bounds=NarrationBoundsParams(image_motion_trim=True)))
     # motion between frames 30 and 50 (11.5 s .. 12.5 s), padded by 0.25 s; the camera's pan is discounted
-    for evidence in (None, masks[0], masks):
-        bounds = backend.refine(dataclasses.replace(window, mask=evidence))
+    for evidence, refiner in ((None, image_trim), (masks[0], backend), (masks, backend)):
+        bounds = refiner.refine(dataclasses.replace(window, mask=evidence))
         assert bounds.valid
         assert bounds.t_start == pytest.approx(11.25, abs=0.15) and bounds.t_end == pytest.approx(12.75, abs=0.15)
         # the whole true motion span (frames 30..50) is inside
@@ -326,6 +330,34 @@ def test_trim_to_motion_keeps_the_narrated_motion_and_not_a_neighbours():
     # with padding the window still stops short of the neighbour
     t_start, t_end, _ = trim_to_motion(times, energy)
     assert (t_start, t_end) == pytest.approx((times[26] - 0.25, times[41] + 0.25)) and t_end < times[52]
+
+
+def test_trim_to_motion_stops_halfway_to_the_neighbouring_narration():
+    # the neighbour starts 4 steps (0.27 s) after the narrated motion: a rest too short to part them
+    times, energy = _two_motions(neighbour_gap_steps=4)
+    params = NarrationBoundsParams(padding_s=0.25)
+    t_start, t_end, _ = trim_to_motion(times, energy, dataclasses.replace(params, split_at_neighbours=False))
+    assert t_end == pytest.approx(times[60])  # the neighbour's motion taken in
+    halfway = 0.5 * (times[30] + times[56])  # the neighbour narrated at step 56
+    for max_pause in (params.max_pause_s, np.inf):  # with masks, and the mask-free first-to-last rule
+        t_start, t_end, detail = trim_to_motion(times, energy, dataclasses.replace(params, max_pause_s=max_pause),
+                                                t_narration=float(times[30]), neighbours=(None, float(times[56])))
+        # (the 3-step smoothing against the narrated motion's own peak: one step early)
+        assert times[25] - 0.25 <= t_start <= times[26] - 0.25 and times[41] <= t_end <= halfway, detail
+    # a previous narration limits the start the same way; a neighbour on the wrong side is ignored
+    t_start, _, _ = trim_to_motion(times, energy, params, t_narration=float(times[30]),
+                                   neighbours=(float(times[20]), None))
+    assert t_start >= 0.5 * (times[20] + times[30])
+    assert trim_to_motion(times, energy, params, float(times[30]), (float(times[40]), None)) == \
+        trim_to_motion(times, energy, params, float(times[30]))
+
+
+def test_narration_neighbours_are_the_videos_previous_and_next_narrations():
+    from tasks.ingest.unit import narration_neighbours
+
+    clips = [{"clip_id": "c", "t_narration": 9.0}, {"clip_id": "a", "t_narration": 1.0},
+             {"clip_id": "s", "t_narration": None}, {"clip_id": "b", "t_narration": 4.5}]
+    assert narration_neighbours(clips) == {"a": (None, 4.5), "b": (1.0, 9.0), "c": (4.5, None), "s": (None, None)}
 
 
 def test_trim_to_motion_bridges_the_rest_the_narration_time_falls_in():

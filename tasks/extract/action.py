@@ -37,7 +37,8 @@ class ActionWindow:
     """A decoded candidate window. frames (T, H, W, 3) uint8 RGB, timestamps (T,) s. `from_segment`: the bounds are a
     dataset's action segment (not a window around a narration time). Optional motion evidence: `mask` (H, W) or
     (T, H, W) bool of the object, `flow_magnitude` (T-1, H, W) or (T-1,) per-step motion. `t_narration`: the
-    narration time (None: where the adapters' window rule puts it, `narration_time`)."""
+    narration time (None: where the adapters' window rule puts it, `narration_time`); `neighbours`: the narration
+    times of the video's previous and next candidate actions (None: none, or unknown)."""
 
     clip_id: str
     narration: str
@@ -48,6 +49,7 @@ class ActionWindow:
     mask: np.ndarray | None = None
     flow_magnitude: np.ndarray | None = None
     t_narration: float | None = None
+    neighbours: tuple[float | None, float | None] = (None, None)  # the previous and next narration times (s)
 
     @classmethod
     def from_clip(cls, clip: ClipInput, narration: str, from_segment: bool = False) -> "ActionWindow":
@@ -93,7 +95,13 @@ class NarrationBoundsParams:
     min_peak_px: float = 0.5  # a peak under this (px per step at analysis scale) is no motion: keep the window
     padding_s: float = 0.25  # kept on both sides of the active span
     max_pause_s: float = 0.6  # the span around the narration time stops at a longer rest (inf: first to last active)
+    # the span stays within halfway to the previous and the next narration of the same video: the motion beyond
+    # belongs to the neighbouring action, whatever the energy says (off: the rule before issue 18)
+    split_at_neighbours: bool = True
     mask_free_max_pause_s: float = float("inf")  # the same without per-frame object masks (image-wide motion)
+    # with no object mask at all, trim by the image's motion (off: keep the window between the neighbours; that
+    # motion is mostly the hand's and the camera's, and a trim by it ended spans before the object rested)
+    image_motion_trim: bool = False
     min_duration_s: float = 0.5  # the original's shortest trajectory (11 frames at 20 fps)
     mask_dilation_px: int = 15  # the start-frame mask grows this much (analysis scale): the object moves off it
     mask_summary: str = "centroid"  # per-frame masks: "centroid" (their centroid's own motion) | "interior" (flow)
@@ -215,9 +223,23 @@ def _runs(active: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1))
 
 
+def neighbour_limits(timestamps: np.ndarray, t_narration: float,
+                     neighbours: tuple[float | None, float | None]) -> tuple[int, int]:
+    """(first, last) frame of the window that lie within halfway to the previous and the next narration."""
+    lo, hi = float(timestamps[0]), float(timestamps[-1])
+    before, after = neighbours
+    if before is not None and before < t_narration:
+        lo = max(lo, 0.5 * (before + t_narration))
+    if after is not None and after > t_narration:
+        hi = min(hi, 0.5 * (t_narration + after))
+    inside = np.nonzero((timestamps >= lo) & (timestamps <= hi))[0]
+    return (int(inside[0]), int(inside[-1])) if len(inside) else (0, len(timestamps) - 1)
+
+
 def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
                    params: NarrationBoundsParams = NarrationBoundsParams(),
-                   t_narration: float | None = None) -> tuple[float, float, str]:
+                   t_narration: float | None = None,
+                   neighbours: tuple[float | None, float | None] = (None, None)) -> tuple[float, float, str]:
     """(t_start, t_end, detail): the steps whose (3-step smoothed) energy exceeds the threshold, around the
     narration time (`narration_time` of the window unless given), padded, at least `min_duration_s`, inside the
     window. Without a clear peak the whole window is kept.
@@ -226,12 +248,21 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
     sides of that rest (the narrated action's own pause: a lift holds the object up, a tilt holds it tilted); then
     outwards over every rest shorter than `max_pause_s` (a manipulation pauses and resumes: grasp, carry, place),
     stopping at a longer one: the hand moving on to a neighbouring action. `max_pause_s` inf: from the first to the
-    last active step of the window (the rule before issue 18, which took in a neighbour's motion)."""
+    last active step of the window (the rule before issue 18, which took in a neighbour's motion).
+
+    With `split_at_neighbours`, all of this happens inside the part of the window within halfway to the
+    `neighbours`' narration times (`neighbour_limits`)."""
     timestamps = np.asarray(timestamps, dtype=np.float64)
-    first, last = float(timestamps[0]), float(timestamps[-1])
     energy = np.asarray(energy, dtype=np.float64)
     if len(energy) != len(timestamps) - 1:
         raise ValueError(f"energy has {len(energy)} steps for {len(timestamps)} frames")
+    t_n = narration_time(timestamps) if t_narration is None else float(t_narration)
+    offset, steps = 0, len(energy)
+    if params.split_at_neighbours:
+        lo, hi = neighbour_limits(timestamps, t_n, neighbours)
+        if hi - lo >= 2:
+            offset, timestamps, energy = lo, timestamps[lo:hi + 1], energy[lo:hi]
+    first, last = float(timestamps[0]), float(timestamps[-1])
     smooth = np.convolve(np.pad(energy, 1, mode="edge"), np.ones(3) / 3, mode="valid")
     peak = int(np.argmax(smooth))
     if smooth[peak] < params.min_peak_px:
@@ -240,7 +271,6 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
     active = smooth >= baseline + params.relative_threshold * (smooth[peak] - baseline)
     runs = _runs(active)
     if np.isfinite(params.max_pause_s):
-        t_n = narration_time(timestamps) if t_narration is None else float(t_narration)
         begin = [float(timestamps[lo]) for lo, _ in runs]
         end = [float(timestamps[hi + 1]) for _, hi in runs]
         holding = [i for i in range(len(runs)) if begin[i] <= t_n <= end[i]]
@@ -265,7 +295,7 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
         half = 0.5 * min(params.min_duration_s, last - first)
         centre = min(max(centre, first + half), last - half)
         t_start, t_end = centre - half, centre + half
-    return float(t_start), float(t_end), f"motion steps {lo}..{hi} of {len(energy)}"
+    return float(t_start), float(t_end), f"motion steps {lo + offset}..{hi + offset} of {steps}"
 
 
 class NarrationBounds:
@@ -279,13 +309,18 @@ class NarrationBounds:
         if window.from_segment or len(times) < 3:
             return Bounds(float(times[0]), float(times[-1]), True, "dataset segment" if window.from_segment else
                           "window too short to refine")
-        energy = motion_energy(window.frames, window.mask, window.flow_magnitude, self.params)
         params = self.params
+        if window.mask is None and window.flow_magnitude is None and not params.image_motion_trim:
+            t_n = narration_time(times) if window.t_narration is None else float(window.t_narration)
+            lo, hi = neighbour_limits(times, t_n, window.neighbours) if params.split_at_neighbours else (0, -1)
+            return Bounds(float(times[lo]), float(times[hi]), True,
+                          "no object mask: window kept, up to halfway to the neighbouring narrations")
+        energy = motion_energy(window.frames, window.mask, window.flow_magnitude, params)
         if window.mask is None or np.ndim(window.mask) != 3:
             # without the object's own masks the energy is the image's (hand, camera residual, other objects): its
             # rests do not part two actions, and the span around the narration time cut the narrated one
             params = dataclasses.replace(params, max_pause_s=params.mask_free_max_pause_s)
-        t_start, t_end, detail = trim_to_motion(times, energy, params, window.t_narration)
+        t_start, t_end, detail = trim_to_motion(times, energy, params, window.t_narration, window.neighbours)
         return Bounds(t_start, t_end, True, detail)
 
 

@@ -126,11 +126,12 @@ def extract_video(video: VideoSource, clips: list[dict], backends: Backends, act
                            for c in clips]
     shared = VideoClips(video, config.target_fps, intrinsics, object_masks=backends.config.reads_object_masks)
     traj_rows, clip_rows = [], []
+    neighbours = narration_neighbours(clips)
     with open_video(video.path, video.fps) as windows:
         for clip in sorted(clips, key=lambda c: c["t_start"]):
             clip_in = shared.clip_input(windows, clip, camera_poses)
             try:
-                clip_in, clip = _refine_bounds(action, clip_in, clip)
+                clip_in, clip = _refine_bounds(action, clip_in, clip, neighbours[clip["clip_id"]])
                 traj_rows.append(extract(clip_in, backends).row())
             except ExtractionError as exc:
                 traj_rows.append(failed_row(clip_in, exc, backends))
@@ -138,10 +139,24 @@ def extract_video(video: VideoSource, clips: list[dict], backends: Backends, act
     return clip_rows, traj_rows
 
 
-def _refine_bounds(action, clip_in: ClipInput, clip: dict) -> tuple[ClipInput, dict]:
+def narration_neighbours(clips: list[dict]) -> dict[str, tuple[float | None, float | None]]:
+    """Per clip id, the narration times of the previous and the next candidate action of its video (None: none)."""
+    timed = sorted((c for c in clips if c.get("t_narration") is not None), key=lambda c: c["t_narration"])
+    out: dict[str, tuple[float | None, float | None]] = {c["clip_id"]: (None, None) for c in clips}
+    for i, clip in enumerate(timed):
+        out[clip["clip_id"]] = (timed[i - 1]["t_narration"] if i else None,
+                                timed[i + 1]["t_narration"] if i + 1 < len(timed) else None)
+    return out
+
+
+def _refine_bounds(action, clip_in: ClipInput, clip: dict,
+                   neighbours: tuple[float | None, float | None] = (None, None)) -> tuple[ClipInput, dict]:
     """Stage 1's temporal half: dataset segments stay as they are; windows around a narration time are refined
-    from the video (or by a VLM) and the clip row records the refined bounds."""
-    bounds = action.refine(ActionWindow.from_clip(clip_in, clip["narration"] or "", clip["bounds"] == "segment"))
+    from the video (or by a VLM), between the `neighbours`' narration times, and the clip row records the
+    refined bounds."""
+    window = ActionWindow.from_clip(clip_in, clip["narration"] or "", clip["bounds"] == "segment")
+    window = replace(window, t_narration=clip.get("t_narration"), neighbours=neighbours)
+    bounds = action.refine(window)
     if not bounds.valid:
         raise InvalidActionError(f"clip {clip['clip_id']}: {action.name} judged it no object interaction: "
                                  f"{bounds.detail}")
