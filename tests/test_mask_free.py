@@ -20,9 +20,9 @@ def test_only_the_oracle_segmenter_reads_the_object_masks(small_corpus, tmp_path
     seen = {}
     refine = unit._refine_bounds
 
-    def windows_seen(action, clip_in, clip):  # what stage 1 gets as evidence
+    def windows_seen(action, clip_in, clip, neighbours):  # what stage 1 gets as evidence
         seen.setdefault(segmenter, []).append((clip_in.masks is not None, clip_in.hand_masks is not None))
-        return refine(action, clip_in, clip)
+        return refine(action, clip_in, clip, neighbours)
 
     def no_extraction(clip_in, backends):
         raise ExtractionError("not needed here")
