@@ -73,6 +73,7 @@ CONFIGS = {
     # session 9's windows: the span around the narration time, not yet split halfway to the neighbours
     "window-v2": ExtractConfig(camera_motion="colored-icp",
                                narration_bounds=NarrationBoundsParams(split_at_neighbours=False)),
+    # the same mask-free: trimmed by the image's motion, first to last active step of the window
     "motion-v2": ExtractConfig(segmenter="motion", camera_motion="colored-icp", narration_bounds=NarrationBoundsParams(
         split_at_neighbours=False, image_motion_trim=True)),
     # mask-free with the span around the narration time (the default keeps first-to-last there)

@@ -223,17 +223,24 @@ def _runs(active: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1))
 
 
-def neighbour_limits(timestamps: np.ndarray, t_narration: float,
-                     neighbours: tuple[float | None, float | None]) -> tuple[int, int]:
-    """(first, last) frame of the window that lie within halfway to the previous and the next narration."""
+def narrated_part(timestamps: np.ndarray, params: NarrationBoundsParams, t_narration: float | None,
+                  neighbours: tuple[float | None, float | None]) -> tuple[float, int, int]:
+    """(narration time, first, last frame) of the part of the window that belongs to its narration: with
+    `split_at_neighbours`, the frames within halfway to the previous and the next narration (the whole window when
+    fewer than 3 frames would be left); else the whole window. The narration time is `narration_time` of the window
+    unless given."""
+    t_n = narration_time(timestamps) if t_narration is None else float(t_narration)
+    whole = (t_n, 0, len(timestamps) - 1)
+    if not params.split_at_neighbours:
+        return whole
     lo, hi = float(timestamps[0]), float(timestamps[-1])
     before, after = neighbours
-    if before is not None and before < t_narration:
-        lo = max(lo, 0.5 * (before + t_narration))
-    if after is not None and after > t_narration:
-        hi = min(hi, 0.5 * (t_narration + after))
+    if before is not None and before < t_n:
+        lo = max(lo, 0.5 * (before + t_n))
+    if after is not None and after > t_n:
+        hi = min(hi, 0.5 * (t_n + after))
     inside = np.nonzero((timestamps >= lo) & (timestamps <= hi))[0]
-    return (int(inside[0]), int(inside[-1])) if len(inside) else (0, len(timestamps) - 1)
+    return (t_n, int(inside[0]), int(inside[-1])) if len(inside) >= 3 else whole
 
 
 def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
@@ -251,17 +258,14 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
     last active step of the window (the rule before issue 18, which took in a neighbour's motion).
 
     With `split_at_neighbours`, all of this happens inside the part of the window within halfway to the
-    `neighbours`' narration times (`neighbour_limits`)."""
+    `neighbours`' narration times (`narrated_part`)."""
     timestamps = np.asarray(timestamps, dtype=np.float64)
     energy = np.asarray(energy, dtype=np.float64)
     if len(energy) != len(timestamps) - 1:
         raise ValueError(f"energy has {len(energy)} steps for {len(timestamps)} frames")
-    t_n = narration_time(timestamps) if t_narration is None else float(t_narration)
-    offset, steps = 0, len(energy)
-    if params.split_at_neighbours:
-        lo, hi = neighbour_limits(timestamps, t_n, neighbours)
-        if hi - lo >= 2:
-            offset, timestamps, energy = lo, timestamps[lo:hi + 1], energy[lo:hi]
+    steps = len(energy)
+    t_n, offset, hi = narrated_part(timestamps, params, t_narration, neighbours)
+    timestamps, energy = timestamps[offset:hi + 1], energy[offset:hi]
     first, last = float(timestamps[0]), float(timestamps[-1])
     smooth = np.convolve(np.pad(energy, 1, mode="edge"), np.ones(3) / 3, mode="valid")
     peak = int(np.argmax(smooth))
@@ -311,8 +315,7 @@ class NarrationBounds:
                           "window too short to refine")
         params = self.params
         if window.mask is None and window.flow_magnitude is None and not params.image_motion_trim:
-            t_n = narration_time(times) if window.t_narration is None else float(window.t_narration)
-            lo, hi = neighbour_limits(times, t_n, window.neighbours) if params.split_at_neighbours else (0, -1)
+            _, lo, hi = narrated_part(times, params, window.t_narration, window.neighbours)
             return Bounds(float(times[lo]), float(times[hi]), True,
                           "no object mask: window kept, up to halfway to the neighbouring narrations")
         energy = motion_energy(window.frames, window.mask, window.flow_magnitude, params)

@@ -150,7 +150,7 @@ def narration_neighbours(clips: list[dict]) -> dict[str, tuple[float | None, flo
 
 
 def _refine_bounds(action, clip_in: ClipInput, clip: dict,
-                   neighbours: tuple[float | None, float | None] = (None, None)) -> tuple[ClipInput, dict]:
+                   neighbours: tuple[float | None, float | None]) -> tuple[ClipInput, dict]:
     """Stage 1's temporal half: dataset segments stay as they are; windows around a narration time are refined
     from the video (or by a VLM), between the `neighbours`' narration times, and the clip row records the
     refined bounds."""
