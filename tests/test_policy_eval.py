@@ -55,3 +55,35 @@ def test_checkpoint_policy_acts_in_the_env_space(demos, tmp_path):
     with pytest.raises(EgolakeError, match="not an egolake policy checkpoint"):
         make_policy(f"checkpoint:{tmp_path}")
     env.close()
+
+
+def test_a_recording_stopped_midway_leaves_no_dataset(tmp_path, monkeypatch):
+    from tasks.evaluate import demos as demos_module
+    from tasks.evaluate.task import TASKS_BY_NAME
+
+    real, calls = demos_module.expert_episode, []
+
+    def stopped_after_one(env, seed, noise):
+        calls.append(seed)
+        if len(calls) > 1:
+            raise KeyboardInterrupt  # a kill between two episodes
+        return real(env, seed, noise)
+
+    monkeypatch.setattr(demos_module, "expert_episode", stopped_after_one)
+    root = tmp_path / "demos"
+    with pytest.raises(KeyboardInterrupt):
+        demos_module.record_demos(root, [TASKS_BY_NAME["carrot-pot"]], per_task=2, seed=3)
+    assert len(calls) == 2 and list(tmp_path.iterdir()) == []  # neither the dataset nor its staging folder
+
+
+def test_a_truncated_meta_table_is_named(demos, tmp_path):
+    import shutil
+
+    from egolake.errors import InputError
+    from tasks.policy.formats import open_dataset
+
+    copy = shutil.copytree(demos, tmp_path / "demos")
+    table = next((copy / "meta" / "episodes").rglob("*.parquet"))
+    table.write_bytes(table.read_bytes()[:-100])  # what a writer killed before its footer leaves
+    with pytest.raises(InputError, match=f"{table}: not a readable Parquet file.*record or export the dataset again"):
+        open_dataset(copy)

@@ -21,9 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import uuid
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -145,18 +142,9 @@ def fingerprint(inputs: dict) -> str:
 
 
 def cached_dataset(folder: Path, write: Callable[[Path], object]) -> Path:
-    """`folder` when it exists (it is complete: it was renamed into place), else written aside by `write` and
-    renamed in."""
-    if folder.is_dir():
-        return folder
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        write(tmp)
-        os.replace(tmp, folder)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    """`folder` when it exists (it is complete: writers rename it into place once whole), else written by `write`."""
+    if not folder.is_dir():
+        write(folder)
     return folder
 
 

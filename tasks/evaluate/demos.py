@@ -7,7 +7,10 @@ SIMPLER task's (judged at its last step, so the env runs on) ends once the exper
 its target, so that a demo is not padded with seconds of holding still."""
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,10 +103,15 @@ def record_demos(root: str | Path, tasks: list[Task], per_task: int, seed: int, 
     if unknown or not cameras:
         raise EgolakeError(f"unknown camera(s) {unknown or cameras!r}; choose from {', '.join(IMAGE_KEYS)}")
     image_size = image_size or IMAGE_SIZES[format]
-    writer = (BridgeV2Writer(root, cameras, image_size, vcodec) if format == "bridge-v2.0"
-              else LeRobotV3Writer(root, cameras, image_size, repo_id, vcodec))
+    # Written aside and renamed into place once whole: a killed recording leaves no dataset that a later
+    # post-training would read as complete (lerobot writes its episode index at finalize).
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = root.with_name(f".{root.name}.tmp-{uuid.uuid4().hex[:8]}")
     summary = DemoSummary(str(root))
+    writer = None
     try:
+        writer = (BridgeV2Writer(staging, cameras, image_size, vcodec) if format == "bridge-v2.0"
+                  else LeRobotV3Writer(staging, cameras, image_size, repo_id, vcodec))
         for task in tasks:
             env = PickPlaceEnv(task, render_observations=True, image_size=image_size, cameras=cameras)
             kept = attempt = 0
@@ -119,6 +127,12 @@ def record_demos(root: str | Path, tasks: list[Task], per_task: int, seed: int, 
                     on_episode(task.name, success)
             summary.episodes[task.name], summary.attempts[task.name] = kept, attempt
             env.close()
-    finally:
         writer.finalize()
+        os.replace(staging, root)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            if writer is not None:
+                writer.finalize()  # lerobot's open meta writers would write their files into the folder at exit
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     return summary

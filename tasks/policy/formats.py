@@ -100,6 +100,8 @@ class LeRobotV3:
         for required in ("meta/tasks.parquet", "meta/episodes", "meta/stats.json"):
             if not (root / required).exists():
                 raise InputError(root / required, None, None, "missing meta file")
+        for table in [root / "meta" / "tasks.parquet", *sorted((root / "meta" / "episodes").rglob("*.parquet"))]:
+            _check_parquet(table)
         os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local root only: never fall back to the hub
         self.root, self.info, self.stats_file = root, info, root / "meta" / "stats.json"
         meta = LeRobotDatasetMetadata(repo_id=f"local/{root.name}", root=root)
@@ -121,6 +123,17 @@ class LeRobotV3:
     def video_file(self, episode_index: int, key: str) -> tuple[Path, float]:
         path = self.info["video_path"].format(video_key=key, **self._file(f"videos/{key}", episode_index))
         return self.root / path, float(self.episodes[f"videos/{key}/from_timestamp"][episode_index])
+
+
+def _check_parquet(path: Path) -> None:
+    """lerobot reads the meta tables through `datasets`, whose error names no file."""
+    import pyarrow.parquet as pq
+
+    try:
+        pq.read_metadata(path)
+    except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+        raise InputError(path, None, None, f"not a readable Parquet file ({exc}); a recording stopped before its "
+                                           f"end leaves one like this: record or export the dataset again") from exc
 
 
 def open_dataset(root: str | Path) -> LeRobotV2 | LeRobotV3:
