@@ -44,6 +44,7 @@ from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.action import NarrationBoundsParams  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
+from tasks.extract.surface import SurfaceICPParams  # noqa: E402
 from tasks.extract.track import KLTParams  # noqa: E402
 from tasks.ingest import unit as ingest_unit  # noqa: E402
 from tasks.ingest.plan import plan_units  # noqa: E402
@@ -63,6 +64,10 @@ CONFIGS = {
     "slam": ExtractConfig(camera_motion="slam"),
     # colored ICP on every frame, the default before the tracked background fit decided alone where it can
     "icp-every-frame": ExtractConfig(camera_motion="colored-icp", colored_icp=ColoredICPParams(icp_below_inliers=0)),
+    # stage 4's tracked fit refined on the object's own surface (tasks/extract/surface.py)
+    "surface": ExtractConfig(camera_motion="colored-icp", surface_icp=SurfaceICPParams(enabled=True)),
+    "motion-surface": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                                    surface_icp=SurfaceICPParams(enabled=True)),
     # the tracking of session 7: 15 px KLT windows, object points as dense as the 800-point cap allows
     "klt-15-dense": ExtractConfig(camera_motion="colored-icp", klt=KLTParams(window_px=15),
                                   pipeline=PipelineParams(object_point_spacing_px=1)),

@@ -19,6 +19,7 @@ from tasks.extract.depth import SensorDepth
 from tasks.extract.depth_anything import DepthAnythingParams
 from tasks.extract.grounded_sam import GroundedSamParams
 from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
+from tasks.extract.surface import SurfaceICPParams
 from tasks.extract.track import KLTParams, KLTTracker, Tracks
 
 
@@ -89,6 +90,7 @@ class ExtractConfig:
     pipeline: PipelineParams = field(default_factory=PipelineParams)
     klt: KLTParams = field(default_factory=KLTParams)
     colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
+    surface_icp: SurfaceICPParams = field(default_factory=SurfaceICPParams)  # stage 4's refinement on the object
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
     depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
     grounded_sam: GroundedSamParams = field(default_factory=GroundedSamParams)

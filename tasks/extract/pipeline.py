@@ -19,6 +19,7 @@ from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.segment import disk
+from tasks.extract.surface import SurfaceRefiner
 from tasks.extract.track import Tracks, grid_points
 from tasks.geometry import quaternion_xyzw, rigid, transform_points
 
@@ -314,15 +315,28 @@ def _point_set(frames: _ChainFrames, tracker, start: int, uv0: np.ndarray, timin
                      np.zeros(len(uv0), dtype=bool))
 
 
+@dataclass(frozen=True)
+class _TrackedFit:
+    """A rigid fit seed frame -> frame t of tracked points, with the inlier correspondences it explains (start-camera
+    coordinates), which score a refinement of it."""
+    rotation: np.ndarray
+    translation: np.ndarray
+    inliers: np.ndarray  # (N,) bool over the correspondences given
+    seed_inliers: np.ndarray  # (K, 3) at the seed frame
+    current_inliers: np.ndarray  # (K, 3) at frame t
+
+
 def _rigid_fit(frames: _ChainFrames, seed_points: np.ndarray, uv: np.ndarray, z: np.ndarray, t: int,
-               p: PipelineParams):
+               p: PipelineParams) -> _TrackedFit | None:
     """Rigid fit seed -> frame t of the given correspondences, or None when too few are explained."""
     if len(uv) < p.min_object_points:
         return None
-    result = robust_kabsch(seed_points, frames.start_points(t, uv, z), p.rotation_inlier_m, seed=t)
+    current = frames.start_points(t, uv, z)
+    result = robust_kabsch(seed_points, current, p.rotation_inlier_m, seed=t)
     if result.inliers.sum() < max(p.min_object_points, p.min_inlier_fraction * len(uv)):
         return None
-    return result
+    return _TrackedFit(result.rotation, result.translation, result.inliers, seed_points[result.inliers],
+                       current[result.inliers])
 
 
 def _follow(frames: _ChainFrames, points: _PointSet, t: int, p: PipelineParams):
@@ -403,6 +417,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     fitted[0] = True
     tracked = np.zeros(num_frames, dtype=int)
     tracked[0] = len(object_uv)
+    refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
+                             backends.config.surface_icp) if backends.config.surface_icp.enabled else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
     seeded_count = len(object_uv)
     last_good = 0
@@ -419,6 +435,11 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                     f"{t - last_good} frames, more than {p.max_gap_frames}")
             continue
         motion[t] = rigid(result.rotation, result.translation) @ motion[base]
+        if refiner is not None:
+            if predicted:  # frame t's object pixels as the tracked fit predicts them
+                masks.set(t, motion[t])
+            motion[t] = refiner.refine(t, masks[t], motion[t], transform_points(motion[base], result.seed_inliers),
+                                       result.current_inliers)
         tracked[t] = int(result.inliers.sum())
         fitted[t] = True
         last_good = t

@@ -1,0 +1,137 @@
+"""Stage 4's refinement of the object's rigid motion on its own depth-lifted surface.
+
+The tracked points give the first fit, and on small objects their KLT windows reach past the silhouette into the
+static background, so the tracks lag the object and the rotation comes out short (issue 18). Here the start frame's
+object surface (its mask's pixels lifted by depth) is aligned to frame t's (frame t's object mask, moved into
+start-camera coordinates) by point-to-plane ICP from that fit, so that only object pixels count.
+
+A surface constrains a rigid motion only partly: a box seen with one side face edge-on lets it slide along that
+side, a cylinder lets it roll about its axis. Plain ICP moves freely along such directions (a toy box slid 6 mm),
+so each Gauss-Newton step is taken only along the directions the surface pins down (the eigenvectors of the normal
+equations with eigenvalues above `min_constraint` of the largest; Zhang et al.'s degeneracy-aware solution, 2016);
+along the others the tracked fit stands.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tasks.extract.camera_motion import point_cloud
+from tasks.extract.clip import ClipInput
+from tasks.extract.segment import disk
+from tasks.geometry import rotation_angle_deg, rotation_from_axis_angle, transform_points
+
+
+@dataclass(frozen=True)
+class SurfaceICPParams:
+    """What each is for and how its default was chosen: docs/extraction.md."""
+
+    enabled: bool = False  # on a fresh corpus it moved no pooled figure beyond noise, for 10-30x stage 4's time
+    voxel_m: float = 0.002  # about a pixel of a small object at arm's length in a 512 px frame
+    pixel_stride: int = 1  # small objects have few pixels: lift all of them
+    max_depth_m: float = 5.0
+    max_correspondence_m: tuple[float, ...] = (0.008, 0.004)  # coarse to fine
+    iterations: int = 15  # Gauss-Newton steps per radius at most
+    mask_erosion_px: int = 1  # silhouette pixels mix the object's depth with what is behind it
+    min_points: int = 30  # fewer object points after voxelization: keep the tracked fit
+    min_fitness: float = 0.5  # share of start-surface points with a frame-t point within the last radius
+    # A direction whose curvature of the point-to-plane cost is under this share of the stiffest one's is left to
+    # the tracked fit (rotations scaled by the object's radius, so that both are metres).
+    min_constraint: float = 0.1
+    max_correction_deg: float = 20.0  # a larger change than this of the tracked fit is ICP sliding, not refining
+    max_correction_m: float = 0.02
+    # The tracked points lag the object by a pixel or two (about 2-4 mm at arm's length in a 512 px frame): a
+    # refined motion farther from them than this beyond the tracked fit's own median residual slid.
+    max_track_disagreement_m: float = 0.003
+
+
+@dataclass(frozen=True)
+class _Surface:
+    points: np.ndarray  # (N, 3) start-camera coordinates
+    normals: np.ndarray  # (N, 3)
+
+
+class SurfaceRefiner:
+    """Refines object motions of one clip against its start surface (built once)."""
+
+    def __init__(self, clip: ClipInput, depth: np.ndarray, start_mask: np.ndarray, start_from_camera: np.ndarray,
+                 params: SurfaceICPParams):
+        self.clip, self.depth, self.start_from_camera, self.params = clip, depth, start_from_camera, params
+        self.source = self._surface(0, start_mask).points
+        self.centre = self.source.mean(axis=0) if len(self.source) else np.zeros(3)
+        # the object's radius: turns scaled by it compare with shifts in the degeneracy test
+        self.radius = float(np.sqrt(((self.source - self.centre) ** 2).sum(axis=1).mean())) if len(self.source) else 0
+
+    def _surface(self, t: int, mask: np.ndarray) -> _Surface:
+        """Frame t's object surface in start-camera coordinates, with normals."""
+        region = np.asarray(mask, dtype=bool)
+        if self.params.mask_erosion_px:
+            eroded = cv2.erode(region.astype(np.uint8), disk(self.params.mask_erosion_px)) > 0
+            region = eroded if eroded.sum() >= self.params.min_points else region
+        cloud = point_cloud(self.clip.frames[t], self.depth[t], region, self.clip.intrinsics, self.params)
+        cloud.transform(self.start_from_camera[t])
+        return _Surface(np.asarray(cloud.points), np.asarray(cloud.normals))
+
+    def refine(self, t: int, mask: np.ndarray, motion: np.ndarray, tracked_start: np.ndarray,
+               tracked_now: np.ndarray) -> np.ndarray:
+        """Frame t's object motion (start-camera coordinates, start surface -> frame t) refined from `motion`, or
+        `motion` itself where the surfaces share too little, or where the refined motion disagrees with the tracked
+        points it started from (`tracked_start` at the start frame -> `tracked_now` at frame t, start-camera
+        coordinates) by more than their lag can explain: then the surface let ICP slide (a tray turning on its
+        face, a carrot rolling about its axis with noisy normals)."""
+        p = self.params
+        if len(self.source) < p.min_points or self.radius <= 0:
+            return motion
+        target = self._surface(t, mask)
+        if len(target.points) < p.min_points:
+            return motion
+        refined, fitness = constrained_point_to_plane(self.source, target.points, target.normals, motion,
+                                                      self.centre, self.radius, p)
+        turn = rotation_angle_deg(refined[:3, :3] @ motion[:3, :3].T)
+        shift = np.linalg.norm(transform_points(refined, self.centre[None]) - transform_points(motion, self.centre[None]))
+        disagreement = np.median(np.linalg.norm(transform_points(refined, tracked_start) - tracked_now, axis=1))
+        agreement = np.median(np.linalg.norm(transform_points(motion, tracked_start) - tracked_now, axis=1))
+        if (fitness < p.min_fitness or turn > p.max_correction_deg or shift > p.max_correction_m
+                or disagreement > agreement + p.max_track_disagreement_m):
+            return motion
+        return refined
+
+
+def constrained_point_to_plane(source: np.ndarray, target: np.ndarray, normals: np.ndarray, init: np.ndarray,
+                               centre: np.ndarray, radius: float, p: SurfaceICPParams) -> tuple[np.ndarray, float]:
+    """(target_from_source, fitness): point-to-plane ICP from `init` whose steps keep to the constrained directions.
+
+    Each step pairs every moved source point x_i with its nearest target point q_i (normal n_i) within the radius
+    and linearizes r_i = n_i . (x_i - q_i) in a twist about the moved object centre c: x -> x + w x (x - c) + v,
+    so dr_i / d(radius w, v) = [(x_i - c) x n_i / radius, n_i]. H = J^T J = V diag(lambda) V^T; the step is
+    -sum_k (v_k . J^T r / lambda_k) v_k over the k with lambda_k >= min_constraint * max(lambda)."""
+    tree = cKDTree(target)
+    transform, fitness = init.copy(), 0.0
+    for radius_m in p.max_correspondence_m:
+        for _ in range(p.iterations):
+            moved = transform_points(transform, source)
+            distance, nearest = tree.query(moved, distance_upper_bound=radius_m)
+            paired = np.isfinite(distance)
+            fitness = float(paired.mean())
+            if paired.sum() < 6:
+                return transform, fitness
+            x, n = moved[paired], normals[nearest[paired]]
+            c = transform_points(transform, centre[None])[0]
+            residual = ((x - target[nearest[paired]]) * n).sum(axis=1)
+            jacobian = np.concatenate([np.cross(x - c, n) / radius, n], axis=1)
+            values, vectors = np.linalg.eigh(jacobian.T @ jacobian)
+            kept = values >= p.min_constraint * values[-1]
+            gradient = vectors[:, kept].T @ (jacobian.T @ residual)
+            step = -vectors[:, kept] @ (gradient / values[kept])
+            turn, shift = step[:3] / radius, step[3:]
+            angle = np.linalg.norm(turn)
+            rotation = rotation_from_axis_angle(turn, angle) if angle > 0 else np.eye(3)
+            update = np.eye(4)
+            update[:3, :3], update[:3, 3] = rotation, c - rotation @ c + shift
+            transform = update @ transform
+            if angle < 1e-6 and np.linalg.norm(shift) < 1e-7:
+                break
+    return transform, fitness

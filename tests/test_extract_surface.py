@@ -1,0 +1,76 @@
+"""Stage 4's refinement on the object's surface: point-to-plane steps along the directions the surface constrains
+only, and on a rendered clip the rotation the tracked points under-estimate."""
+import numpy as np
+import pytest
+
+from tasks.extract import ExtractConfig, build_backends, extract
+from tasks.extract.surface import SurfaceICPParams, constrained_point_to_plane
+from tasks.geometry import rigid, rotation_angle_deg, rotation_from_axis_angle, transform_points
+from toy_scene import make_clip
+
+
+def _box_surface(rng, sides=(0.05, 0.04, 0.03), count=3000):
+    """Points and normals on three faces of a box (top, front, side), as a camera sees it, 0.6 m away."""
+    face = rng.integers(0, 3, count)
+    points = rng.uniform(-0.5, 0.5, (count, 3)) * np.asarray(sides)
+    normals = np.zeros((count, 3))
+    for axis in range(3):
+        points[face == axis, axis] = 0.5 * sides[axis]
+        normals[face == axis, axis] = 1.0
+    return points + np.array([0.0, 0.0, 0.6]), normals
+
+
+def _move(points, normals, motion):
+    return transform_points(motion, points), normals @ motion[:3, :3].T
+
+
+def _about(centre, axis, degrees, shift):
+    """The motion turning by `degrees` about `axis` through `centre`, then shifting by `shift`."""
+    rotation = rotation_from_axis_angle(axis, np.radians(degrees))
+    return rigid(rotation, centre - rotation @ centre + np.asarray(shift))
+
+
+def test_a_surface_that_pins_every_direction_gives_the_true_motion():
+    source, _ = _box_surface(np.random.default_rng(0))
+    centre = source.mean(axis=0)
+    radius = float(np.sqrt(((source - centre) ** 2).sum(axis=1).mean()))
+    truth = _about(centre, [0.3, 1.0, 0.2], 40, [0.05, -0.02, 0.03])
+    target, normals = _move(*_box_surface(np.random.default_rng(1)), truth)  # another sampling of the surface
+    lagging = _about(centre, [0.3, 1.0, 0.2], 34, [0.05, -0.02, 0.03])  # a tracked fit 6 degrees short
+    refined, fitness = constrained_point_to_plane(source, target, normals, lagging, centre, radius, SurfaceICPParams())
+    assert rotation_angle_deg(lagging[:3, :3] @ truth[:3, :3].T) > 5.0
+    assert rotation_angle_deg(refined[:3, :3] @ truth[:3, :3].T) < 0.3 and fitness > 0.9
+    assert np.linalg.norm(transform_points(refined, centre[None]) - transform_points(truth, centre[None])) < 0.001
+
+
+def test_a_direction_the_surface_leaves_free_keeps_the_tracked_fit():
+    """A flat patch: sliding along it and turning about its normal cost nothing, so plain ICP would wander there;
+    the constrained steps correct only the offset across the plane and the tilts."""
+    rng = np.random.default_rng(2)
+    source = np.column_stack([rng.uniform(-0.03, 0.03, (2000, 2)), np.full(2000, 0.6)])
+    normals = np.tile([0.0, 0.0, 1.0], (2000, 1))
+    target = np.column_stack([rng.uniform(-0.03, 0.03, (2000, 2)), np.full(2000, 0.6)])
+    centre = source.mean(axis=0)
+    radius = float(np.sqrt(((source - centre) ** 2).sum(axis=1).mean()))
+    tracked = _about(centre, [0.0, 0.0, 1.0], 5, [0.004, 0.0, 0.003])
+    refined, _ = constrained_point_to_plane(source, target, normals, tracked, centre, radius, SurfaceICPParams())
+    moved = transform_points(refined, centre[None])[0] - centre
+    assert abs(moved[2]) < 1e-4  # the offset across the plane is corrected
+    assert moved[0] == pytest.approx(0.004, abs=1e-4)  # the slide along it is the tracked fit's
+    assert rotation_angle_deg(refined[:3, :3]) == pytest.approx(5.0, abs=0.05)  # and so is the turn about its normal
+
+
+@pytest.mark.parametrize("segmenter", ["oracle", "motion"])
+def test_the_refinement_recovers_the_rotation_the_tracks_underestimate(segmenter):
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1, object_rotation_deg=70.0)
+
+    def errors(config):
+        extraction = extract(toy.clip, build_backends(config))
+        rotation = np.array([rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, toy.start_rotations)])
+        position = np.linalg.norm(extraction.positions - toy.start_positions, axis=1)
+        return np.median(rotation[1:]), np.median(position[1:])
+
+    tracked = errors(ExtractConfig(segmenter=segmenter))
+    refined = errors(ExtractConfig(segmenter=segmenter, surface_icp=SurfaceICPParams(enabled=True)))
+    assert tracked[0] > 2.5  # the tracked points' fit lags the turn by degrees
+    assert refined[0] < 0.3 and refined[1] <= tracked[1] + 0.0005, (tracked, refined)
