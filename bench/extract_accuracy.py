@@ -8,6 +8,7 @@ Figures per dataset and overall, on clean actions (GT `failures` empty) of the c
 - success: share of clean clips with status 'ok';
 - position error (median / p90 over all frames after the start frame of the successful clean clips) against the
   material point and against the object origin; rotation error (geodesic, degrees);
+- the rotation error by the object's size in the image at its action's start (GT visible pixels);
 - camera-motion removal error (start_from_camera vs GT camera poses; translation mm, rotation deg), recorded from
   the same run by wrapping the ingest stage's `extract` (the trajectories table does not carry the poses);
 - Ego4D: COLMAP focal length error (clips.intrinsics fx vs GT videos.fx) per video;
@@ -227,6 +228,7 @@ def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict
         for key in ("position_m", "origin_m", "rotation_deg"):
             out[key].append(e[key][1:])
         out[f"ratio {action['object']}"].append(e["rotation_ratio"][1:])
+        out[f"size {size_class(action['start_visible_pixels'])}"].append(e["rotation_deg"][1:])
         out["clip_lines"].append(f"{row['clip_id'][:8]} {action['object']:<12} ok      position "
                                  f"{1000 * np.nanmedian(e['position_m'][1:]):6.1f} mm, rotation "
                                  f"{np.nanmedian(e['rotation_deg'][1:]):5.1f} deg median")
@@ -262,6 +264,27 @@ def summary_line(name: str, result: dict) -> str:
     rate = f"{ok}/{clean} ({100 * ok / clean:.0f}%)" if clean else "0/0"
     return (f"| {name:<9} | {rate:>11} | {pos[0]:6.1f} / {pos[1]:6.1f} | {origin[0]:6.1f} / {origin[1]:6.1f} | "
             f"{rot[0]:5.2f} / {rot[1]:6.2f} | {cam_t[0]:5.2f} / {cam_t[1]:5.2f} | {cam_r[0]:5.3f} / {cam_r[1]:5.3f} |")
+
+
+SIZE_CLASSES = ((100, "< 10 px"), (400, "10-20 px"), (1600, "20-40 px"), (None, ">= 40 px"))
+
+
+def size_class(visible_pixels: int) -> str:
+    """The object's size in the image at its action's start, as the side of a square of its visible pixels: the
+    issue's goals are set for objects 20-60 px across, and a rotation of a few pixels' object is not observable."""
+    return next(name for bound, name in SIZE_CLASSES if bound is None or visible_pixels < bound)
+
+
+def size_line(result: dict) -> str:
+    """Rotation error median / p90 and clips per object size class."""
+    parts = []
+    for _, name in SIZE_CLASSES:
+        values = result.get(f"size {name}", [])
+        if values:
+            median, p90 = _stats(values, 1)
+            parts.append(f"{name}: {median:.2f} / {p90:.2f} deg ({len(values)} clips)")
+    return "  rotation median / p90 by object size at the start (side of its visible pixels' square): " + \
+        "; ".join(parts)
 
 
 def ratio_line(result: dict) -> str:
@@ -364,6 +387,7 @@ def main(argv=None) -> int:
             overall = merge(list(results.values()))
             print(summary_line("overall", overall))
             print(ratio_line(overall))
+            print(size_line(overall))
             print(f"  windows (stage 1 bounds vs GT [t_start, t_end], all clean clips):\n{WINDOW_HEADER}")
             for dataset in names:
                 print(window_line(dataset, results[dataset]["windows"]))

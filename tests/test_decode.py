@@ -49,3 +49,39 @@ def test_window_past_the_end_and_unreadable_file(video, tmp_path):
     bad.write_bytes(b"not a video")
     with pytest.raises(InputError, match="bad.mp4: cannot open video"):
         VideoWindows(bad, FPS)
+
+
+STOPPED_EARLY = """
+import sys
+import torchvision.transforms.v2.functional  # noqa: F401 - loads torchvision's own FFmpeg libraries, as lerobot does
+from tasks.video.decode import VideoWindows
+for _ in range(int(sys.argv[2])):
+    with VideoWindows(sys.argv[1], 30.0) as windows:
+        windows.window(0.0, 0.1)
+print("closed")
+"""
+
+
+def test_windows_stopped_before_the_end_close_in_a_process_that_imported_torchvision(tmp_path):
+    """Frame-threaded decoding stopped before the end of the video deadlocked when its codec was freed once
+    torchvision was imported (PyAV #1849): the export, which imports lerobot, could hang on a video for ever."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = tmp_path / "long.mp4"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=Fraction(FPS))
+        stream.width, stream.height, stream.pix_fmt = 320, 240, "yuv420p"
+        rng = np.random.default_rng(0)
+        for _ in range(150):
+            image = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")))
+        container.mux(stream.encode())
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        result = subprocess.run([sys.executable, "-c", STOPPED_EARLY, str(path), "300"], cwd=repo,
+                                capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail("closing windows decoded part-way hung (frame threads not drained before the codec is freed)")
+    assert result.returncode == 0 and result.stdout.strip() == "closed", result.stderr[-2000:]

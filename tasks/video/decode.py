@@ -1,6 +1,7 @@
 """Decoding only what a clip needs: one open per video, one seek per clip window, frames in time order."""
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import av
@@ -32,6 +33,15 @@ class VideoWindows:
         return self
 
     def __exit__(self, *exc) -> None:
+        # A frame-threaded decoder stopped before the end of the video can deadlock when its codec is freed in a
+        # process that loaded torchvision's FFmpeg libraries as well (PyAV #1849; lerobot imports torchvision): its
+        # threads are drained first. Frame threading itself doubles the decoding rate on two cores.
+        if self._frames is not None:
+            with contextlib.suppress(av.error.FFmpegError, EOFError):
+                for _ in self.stream.codec_context.decode(None):
+                    pass
+            self._frames.close()
+            self._frames = None
         self.container.close()
 
     def window(self, t_start: float, t_end: float, stride: int = 1, record: str | None = None
