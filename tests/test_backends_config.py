@@ -42,3 +42,16 @@ def test_unknown_settings_are_named():
         extract_config({"grounded_sam": {"weights": "/x"}})
     with pytest.raises(BackendError, match=r"unknown setting\(s\) tracker_name"):
         extract_config({"tracker_name": "klt"})
+
+
+def test_settings_of_the_wrong_type_are_named():
+    with pytest.raises(BackendError, match=r"narration_bounds.split_at_neighbours: expected true or false, got 'no'"):
+        extract_config({"narration_bounds": {"split_at_neighbours": "no"}})
+    with pytest.raises(BackendError, match=r"pipeline.max_gap_frames: expected an integer, got 6.5"):
+        extract_config({"pipeline": {"max_gap_frames": 6.5}})
+    with pytest.raises(BackendError, match=r"klt.window_px: expected an integer, got '9'"):
+        extract_config({"klt": {"window_px": "9"}})
+    with pytest.raises(BackendError, match=r"pipeline.rotation_inlier_m: expected a number, got True"):
+        extract_config({"pipeline": {"rotation_inlier_m": True}})
+    config = extract_config({"pipeline": {"rotation_inlier_m": 1, "chain_start_mask": False}})
+    assert config.pipeline.rotation_inlier_m == 1 and config.pipeline.chain_start_mask is False

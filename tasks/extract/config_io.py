@@ -32,8 +32,20 @@ def _build(cls, values: dict, where: str):
         elif isinstance(value, list) and (typing.get_origin(kind) is tuple or tuple in typing.get_args(kind)
                                           or any(typing.get_origin(a) is tuple for a in typing.get_args(kind))):
             value = tuple(value)
-        out[name] = value
+        out[name] = _checked(value, kind, f"{where}.{name}" if where else name)
     return cls(**out)
+
+
+def _checked(value, kind, where: str):
+    """`value` where the setting is a plain bool, int or float and the value is one: YAML and JSON give "no" or
+    "0.5" as strings, which a dataclass would keep, and a non-empty string counts as true."""
+    if kind is bool and not isinstance(value, bool):
+        raise BackendError(f"extraction config {where}: expected true or false, got {value!r}")
+    if kind in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                 or kind is int and not isinstance(value, int)):
+        raise BackendError(f"extraction config {where}: expected {'an integer' if kind is int else 'a number'}, "
+                           f"got {value!r}")
+    return value
 
 
 def extract_config(values: dict | None = None) -> ExtractConfig:
