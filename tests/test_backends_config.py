@@ -55,3 +55,13 @@ def test_settings_of_the_wrong_type_are_named():
         extract_config({"pipeline": {"rotation_inlier_m": True}})
     config = extract_config({"pipeline": {"rotation_inlier_m": 1, "chain_start_mask": False}})
     assert config.pipeline.rotation_inlier_m == 1 and config.pipeline.chain_start_mask is False
+
+
+def test_the_parameter_version_counts_the_surface_refinement_only_when_it_is_on():
+    from tasks.extract.surface import SurfaceICPParams
+
+    default = ExtractConfig().fingerprint()
+    assert ExtractConfig(surface_icp=SurfaceICPParams(min_constraint=0.5)).fingerprint() == default
+    on = ExtractConfig(surface_icp=SurfaceICPParams(enabled=True)).fingerprint()
+    assert on != default != ExtractConfig(klt=dataclasses.replace(ExtractConfig().klt, window_px=11)).fingerprint()
+    assert ExtractConfig(surface_icp=SurfaceICPParams(enabled=True, min_constraint=0.5)).fingerprint() != on

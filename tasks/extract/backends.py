@@ -107,8 +107,13 @@ class ExtractConfig:
         return self.segmenter == "oracle"
 
     def fingerprint(self) -> str:
-        """Stable hash of every setting: the ledger's parameter version."""
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        """Stable hash of every setting that can change the rows: the ledger's parameter version, by which every
+        extracted unit with another is redone. The surface refinement's settings count only when it is on: off, it
+        changes nothing, and adding it did not make a lake's extracted units stale."""
+        settings = asdict(self)
+        if not self.surface_icp.enabled:
+            del settings["surface_icp"]
+        return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _depth_anything(config: ExtractConfig):
