@@ -108,11 +108,10 @@ class ExtractConfig:
 
     def fingerprint(self) -> str:
         """Stable hash of every setting that can change the rows: the ledger's parameter version, by which every
-        extracted unit with another is redone. The surface refinement's settings count only when it is on: off, it
-        changes nothing, and adding it did not make a lake's extracted units stale."""
-        settings = asdict(self)
-        if not self.surface_icp.enabled:
-            del settings["surface_icp"]
+        extracted unit with another is redone. A section with an `enabled` switch counts only when it is on: off, it
+        changes nothing, so adding one (the surface refinement) does not make a lake's extracted units stale."""
+        settings = {name: value for name, value in asdict(self).items()
+                    if getattr(getattr(self, name), "enabled", True)}
         return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
