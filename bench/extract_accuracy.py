@@ -45,7 +45,7 @@ from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.action import NarrationBoundsParams  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
-from tasks.extract.surface import SurfaceICPParams  # noqa: E402
+from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams  # noqa: E402
 from tasks.extract.track import KLTParams  # noqa: E402
 from tasks.ingest import unit as ingest_unit  # noqa: E402
 from tasks.ingest.plan import plan_units  # noqa: E402
@@ -69,6 +69,9 @@ CONFIGS = {
     "surface": ExtractConfig(camera_motion="colored-icp", surface_icp=SurfaceICPParams(enabled=True)),
     "motion-surface": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                     surface_icp=SurfaceICPParams(enabled=True)),
+    # `auto` before stage 4 bridged lost tracks by the object's surface and clips started at the object's first sight
+    "auto-v1": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(enabled=False),
+                             pipeline=PipelineParams(max_first_sight_fraction=0.0)),
     # the tracking of session 7: 15 px KLT windows, object points as dense as the 800-point cap allows
     "klt-15-dense": ExtractConfig(camera_motion="colored-icp", klt=KLTParams(window_px=15),
                                   pipeline=PipelineParams(object_point_spacing_px=1)),

@@ -1,10 +1,16 @@
-"""Stage 4's refinement on the object's surface: point-to-plane steps along the directions the surface constrains
-only, and on a rendered clip the rotation the tracked points under-estimate."""
+"""Stage 4 on the object's surface: point-to-plane steps along the directions the surface constrains only, the
+rotation the tracked points under-estimate on a rendered clip, frames no tracked point links registered by the
+surface, and a clip that starts where its object comes into sight."""
+import dataclasses
+
 import numpy as np
 import pytest
 
+from tasks.errors import EmptyMaskError, TooFewTrackedPointsError
 from tasks.extract import ExtractConfig, build_backends, extract
-from tasks.extract.surface import SurfaceICPParams, constrained_point_to_plane
+from tasks.extract.action import Bounds, trim_clip
+from tasks.extract.backends import PipelineParams
+from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams, constrained_point_to_plane
 from tasks.geometry import rigid, rotation_angle_deg, rotation_from_axis_angle, transform_points
 from toy_scene import make_clip
 
@@ -74,3 +80,55 @@ def test_the_refinement_recovers_the_rotation_the_tracks_underestimate(segmenter
     refined = errors(ExtractConfig(segmenter=segmenter, surface_icp=SurfaceICPParams(enabled=True)))
     assert tracked[0] > 2.5  # the tracked points' fit lags the turn by degrees
     assert refined[0] < 0.3 and refined[1] <= tracked[1] + 0.0005, (tracked, refined)
+
+
+class _BlindTracker:
+    """KLT that loses every point on the given frames (as where a hand sweeps over a sparsely textured object): a
+    track is lost for good at the first of them it reaches, so no tracked point links the frames on either side."""
+
+    def __init__(self, inner, blind_frames: np.ndarray):
+        self.inner, self.blind, self.name = inner, blind_frames, inner.name
+
+    def track(self, frames, points):
+        tracks = self.inner.track(frames, points)
+        blinded = np.array([any(np.array_equal(f, b) for b in self.blind) for f in frames])
+        blinded[0] = False
+        if blinded.any():
+            tracks.visible[np.argmax(blinded):] = False
+        return tracks
+
+
+def _extract_blinded(toy, config, blind=slice(5, 13)):
+    """With the clip's camera poses (slam), so that only the object is tracked."""
+    backends = build_backends(dataclasses.replace(config, camera_motion="slam"))
+    return extract(toy.clip, dataclasses.replace(backends, tracker=_BlindTracker(backends.tracker,
+                                                                                 toy.clip.frames[blind])))
+
+
+def test_frames_no_track_links_are_registered_by_the_object_surface():
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1)
+    with pytest.raises(TooFewTrackedPointsError, match="frames 5-11"):
+        _extract_blinded(toy, ExtractConfig(surface_bridge=SurfaceBridgeParams(enabled=False)))
+    extraction = _extract_blinded(toy, ExtractConfig())
+    rotation = np.array([rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, toy.start_rotations)])
+    position = np.linalg.norm(extraction.positions - toy.start_positions, axis=1)
+    assert np.all(extraction.tracked_points[5:13] > 0)  # every blind frame has a fit of its own, none interpolated
+    # registered onto the start surface, the blind frames do not add up their errors
+    assert np.median(rotation[5:13]) < 0.5 and np.max(rotation) < 2.0, rotation.round(2)
+    assert np.median(position[5:13]) < 0.003 and np.max(position) < 0.005, position.round(4)
+
+
+def test_a_clip_starts_where_its_object_comes_into_sight():
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1)
+    hidden = dataclasses.replace(toy.clip, masks=toy.clip.masks.copy())
+    hidden.masks[:4] = False  # behind something until frame 4
+    with pytest.raises(EmptyMaskError):
+        extract(hidden, build_backends(ExtractConfig(pipeline=PipelineParams(max_first_sight_fraction=0.0))))
+    late = extract(hidden, build_backends(ExtractConfig()))
+    assert late.clip.num_frames == 16 and late.clip.timestamps[0] == toy.clip.timestamps[4]
+    trimmed = extract(trim_clip(toy.clip, Bounds(float(toy.clip.timestamps[4]), float(toy.clip.timestamps[-1]))),
+                      build_backends(ExtractConfig()))
+    assert late.row() == trimmed.row()
+    hidden.masks[:11] = False  # in sight only over the last 9 of 20 frames: more than half of the window is gone
+    with pytest.raises(EmptyMaskError):
+        extract(hidden, build_backends(ExtractConfig()))

@@ -19,7 +19,7 @@ from tasks.extract.depth import SensorDepth
 from tasks.extract.depth_anything import DepthAnythingParams
 from tasks.extract.grounded_sam import GroundedSamParams
 from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
-from tasks.extract.surface import SurfaceICPParams
+from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams
 from tasks.extract.track import KLTParams, KLTTracker, Tracks
 
 
@@ -66,6 +66,9 @@ class PipelineParams:
     mask_erosion_px: int = 2  # object points keep off the silhouette, where depth mixes object and table
     background_margin_px: int = 8  # background points and clouds keep this far from the object
     min_mask_pixels: int = 12  # small objects in egocentric views: a 512 px Aria frame shows an apple in ~50 px
+    # with per-frame masks (oracle), a clip whose object comes into sight after its first frame starts where it is
+    # seen (at least min_mask_pixels), unless that is later than this share of the window
+    max_first_sight_fraction: float = 0.5
     min_object_points: int = 6  # 3 make a rigid fit; twice that leaves RANSAC a choice
     min_sampled_points: int = 40  # erode small masks less until this many start points (or as many as there are)
     min_kept_fraction: float = 0.5  # the original drops a clip when a frame keeps under half the start points
@@ -91,6 +94,7 @@ class ExtractConfig:
     klt: KLTParams = field(default_factory=KLTParams)
     colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
     surface_icp: SurfaceICPParams = field(default_factory=SurfaceICPParams)  # stage 4's refinement on the object
+    surface_bridge: SurfaceBridgeParams = field(default_factory=SurfaceBridgeParams)  # stage 4 where tracks are lost
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
     depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
     grounded_sam: GroundedSamParams = field(default_factory=GroundedSamParams)

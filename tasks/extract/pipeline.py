@@ -15,11 +15,12 @@ import numpy as np
 
 from tasks.camera.pinhole import backproject, project, sample_depth
 from tasks.errors import EmptyMaskError, RotationFitError, TooFewTrackedPointsError
+from tasks.extract.action import Bounds, trim_clip
 from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.segment import disk
-from tasks.extract.surface import SurfaceRefiner
+from tasks.extract.surface import SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface
 from tasks.extract.track import Tracks, grid_points
 from tasks.geometry import quaternion_xyzw, rigid, transform_points
 
@@ -94,8 +95,9 @@ def background_regions(depth: np.ndarray, start_mask: np.ndarray, object_tracks:
                        object_masks: np.ndarray | None = None) -> np.ndarray:
     """(T, H, W) static-pixel masks for registration: everything with depth except the object, taken as the start
     mask on frame 0 and the convex hull of the visible object tracks later, and except the hands where the clip
-    marks them, and except frame t's object mask where the clip has per-frame masks, all grown by `margin_px`. (Without hand masks colored ICP's correspondence radius, the fitness
-    floor and the tracked-point check bound the hand's effect.)"""
+    marks them, and except frame t's object mask where the clip has per-frame masks, all grown by `margin_px`.
+    (Without hand masks colored ICP's correspondence radius, the fitness floor and the tracked-point check bound the
+    hand's effect.)"""
     regions = np.isfinite(depth) & (depth > 0)
     kernel = disk(margin_px)
     for t in range(len(depth)):
@@ -365,6 +367,42 @@ def _bridge(frames: _ChainFrames, tracker, masks, last_good: int, t: int, p: Pip
     return _rigid_fit(frames, frames.start_points(last_good, uv[ok], z0[ok]), pair.uv[1, ok], z1[ok], t, p)
 
 
+def _velocity_guess(motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray, last_good: int, t: int) -> np.ndarray:
+    """The motion last_good -> t (start-camera coordinates) at the object's last fitted velocity: its centre's shift
+    and its turn about the centre per frame between the two latest fits, carried on for t - last_good frames."""
+    from scipy.spatial.transform import Rotation
+
+    earlier = np.nonzero(fitted[:last_good])[0]
+    if not len(earlier):
+        return np.eye(4)
+    a, b = int(earlier[-1]), last_good
+    step = (t - b) / (b - a)
+    delta = motion[b] @ np.linalg.inv(motion[a])
+    turn = Rotation.from_matrix(delta[:3, :3]).as_rotvec() * step
+    c_a, c_b = transform_points(motion[a], centre[None])[0], transform_points(motion[b], centre[None])[0]
+    rotation = Rotation.from_rotvec(turn).as_matrix()
+    return rigid(rotation, c_b + step * (c_b - c_a) - rotation @ c_b)
+
+
+def _surface_bridge(frames: _ChainFrames, masks, motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray,
+                    last_good: int, t: int, params: SurfaceBridgeParams) -> _TrackedFit | None:
+    """The fit last_good -> t by the object's surfaces (tasks/extract/surface.py) where no tracked point links
+    them, from the guesses that the object was held still or kept its velocity since last_good (and moved by its
+    visible surface's centroid, which the registration adds). Frame t's surface is registered onto the start
+    frame's, so that a run of bridged frames does not add up their errors, and onto last_good's where the object
+    shows a side the start frame did not see."""
+    steps = (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t))
+    for s in dict.fromkeys((0, last_good)):
+        fit = bridge_by_surface(frames.clip, frames.depth, masks, frames.start_from_camera, s, t,
+                                [g @ motion[last_good] @ np.linalg.inv(motion[s]) for g in steps], params)
+        if fit is not None:
+            step = fit.transform @ motion[s] @ np.linalg.inv(motion[last_good])
+            return _TrackedFit(step[:3, :3], step[:3, 3], np.ones(len(fit.source_paired), dtype=bool),
+                               transform_points(motion[last_good] @ np.linalg.inv(motion[s]), fit.source_paired),
+                               fit.target_paired)
+    return None
+
+
 def _fill_gaps(positions: np.ndarray, rotations: np.ndarray, fitted: np.ndarray) -> None:
     """In place: each frame without a fit interpolated between the fits around it (position linear, rotation
     slerp), or holding the last fitted pose after the last fit."""
@@ -417,6 +455,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     fitted[0] = True
     tracked = np.zeros(num_frames, dtype=int)
     tracked[0] = len(object_uv)
+    surface_bridge = backends.config.surface_bridge
     refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
                              backends.config.surface_icp) if backends.config.surface_icp.enabled else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
@@ -428,6 +467,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         if result is None:
             # kept 0: the chain re-seeds on a bridged frame
             result, base, kept = _bridge(frames, tracker, masks, last_good, t, p, timings), last_good, 0
+        if result is None and surface_bridge.enabled and not predicted:
+            result = _surface_bridge(frames, masks, motion, fitted, start_centroid, last_good, t, surface_bridge)
         if result is None:
             if t - last_good > p.max_gap_frames:
                 raise TooFewTrackedPointsError(
@@ -457,9 +498,24 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                     timings["track"])
 
 
+def from_first_sight(clip: ClipInput, backends: Backends) -> ClipInput:
+    """The clip from the first frame whose own object mask (oracle) shows at least `min_mask_pixels`: an object
+    that comes out from behind another or into view after the window opens starts its trajectory there, within
+    the first `max_first_sight_fraction` of the window (later, the clip is left to fail on its empty start mask)."""
+    masks = _per_frame_masks(clip, backends)
+    if masks is None:
+        return clip
+    p = backends.config.pipeline
+    seen = np.nonzero(masks.sum(axis=(1, 2)) >= p.min_mask_pixels)[0]
+    if not len(seen) or seen[0] == 0 or seen[0] > p.max_first_sight_fraction * (clip.num_frames - 1):
+        return clip
+    return trim_clip(clip, Bounds(float(clip.timestamps[seen[0]]), float(clip.timestamps[-1])))
+
+
 def extract(clip: ClipInput, backends: Backends) -> Extraction:
     """Stages 2-4 for one clip; raises an ExtractionError subclass when the clip cannot be extracted."""
     p = backends.config.pipeline
+    clip = from_first_sight(clip, backends)
     timings: dict[str, float] = {}
     with _timed(timings, "depth"):
         depth = backends.depth.estimate(clip)

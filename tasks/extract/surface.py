@@ -49,9 +49,85 @@ class SurfaceICPParams:
 
 
 @dataclass(frozen=True)
+class SurfaceBridgeParams:
+    """Stage 4's fallback where tracking loses the object (docs/extraction.md, `surface_bridge`)."""
+
+    enabled: bool = True
+    voxel_m: float = 0.002
+    pixel_stride: int = 1
+    max_depth_m: float = 5.0
+    # From a guess centimetres off (the object held still, or moved by its visible surface's centroid): coarse to fine
+    max_correspondence_m: tuple[float, ...] = (0.02, 0.01, 0.005)
+    iterations: int = 20
+    mask_erosion_px: int = 1
+    min_points: int = 20  # fewer visible object points at frame t: no surface to register
+    # share of frame t's visible surface within the finest radius of the earlier one: what it shows is on the object
+    min_fitness: float = 0.3
+    min_constraint: float = 0.1  # directions the surface does not pin down keep the guess (a sphere's turn)
+
+
+@dataclass(frozen=True)
 class _Surface:
     points: np.ndarray  # (N, 3) start-camera coordinates
     normals: np.ndarray  # (N, 3)
+
+
+def object_surface(clip: ClipInput, depth: np.ndarray, t: int, mask: np.ndarray, start_from_camera: np.ndarray,
+                   params) -> _Surface:
+    """Frame t's object surface (its mask's pixels lifted by depth, off the silhouette where enough remain) in
+    start-camera coordinates, with normals."""
+    region = np.asarray(mask, dtype=bool)
+    if params.mask_erosion_px:
+        eroded = cv2.erode(region.astype(np.uint8), disk(params.mask_erosion_px)) > 0
+        region = eroded if eroded.sum() >= params.min_points else region
+    if region.sum() < params.min_points:  # too few pixels for a surface (and Open3D's normals need some)
+        return _Surface(np.zeros((0, 3)), np.zeros((0, 3)))
+    cloud = point_cloud(clip.frames[t], depth[t], region, clip.intrinsics, params)
+    cloud.transform(start_from_camera[t])
+    return _Surface(np.asarray(cloud.points), np.asarray(cloud.normals))
+
+
+@dataclass(frozen=True)
+class BridgedFit:
+    """A surface registration frame s -> frame t (start-camera coordinates) with its paired points."""
+
+    transform: np.ndarray  # (4, 4) points at frame s -> frame t
+    fitness: float
+    source_paired: np.ndarray  # (K, 3) at frame s
+    target_paired: np.ndarray  # (K, 3) at frame t
+
+
+def bridge_by_surface(clip: ClipInput, depth: np.ndarray, masks, start_from_camera: np.ndarray, s: int, t: int,
+                      guesses: list[np.ndarray], params: SurfaceBridgeParams) -> BridgedFit | None:
+    """The object's motion from frame s to frame t where no tracked point links them (the hand sweeps over a
+    sparsely textured object, a fast turn), from the object's own surfaces: frame t's visible surface is registered
+    onto frame s's by the constrained point-to-plane ICP, from each guess of the motion in turn and from the shift of
+    the visible surface's centroid; the best-fitting registration is kept when at least `min_fitness` of frame t's
+    surface lies on frame s's. Frame t's surface is the one moved: the hand closing over the object hides part of
+    it, and what is still seen lay on it before."""
+    source = object_surface(clip, depth, s, masks[s], start_from_camera, params)
+    target = object_surface(clip, depth, t, masks[t], start_from_camera, params)
+    if len(source.points) < params.min_points or len(target.points) < params.min_points:
+        return None
+    centre = target.points.mean(axis=0)
+    radius = float(np.sqrt(((target.points - centre) ** 2).sum(axis=1).mean()))
+    if radius <= 0:
+        return None
+    shift = np.eye(4)
+    shift[:3, 3] = centre - source.points.mean(axis=0)
+    best = None
+    for guess in [*guesses, shift]:
+        back, fitness = constrained_point_to_plane(target.points, source.points, source.normals,
+                                                   np.linalg.inv(guess), centre, radius, params)
+        if best is None or fitness > best[1]:
+            best = (back, fitness)
+    back, fitness = best
+    if fitness < params.min_fitness:
+        return None
+    moved = transform_points(back, target.points)
+    distance, nearest = cKDTree(source.points).query(moved, distance_upper_bound=params.max_correspondence_m[-1])
+    paired = np.isfinite(distance)
+    return BridgedFit(np.linalg.inv(back), fitness, source.points[nearest[paired]], target.points[paired])
 
 
 class SurfaceRefiner:
@@ -66,14 +142,7 @@ class SurfaceRefiner:
         self.radius = float(np.sqrt(((self.source - self.centre) ** 2).sum(axis=1).mean())) if len(self.source) else 0
 
     def _surface(self, t: int, mask: np.ndarray) -> _Surface:
-        """Frame t's object surface in start-camera coordinates, with normals."""
-        region = np.asarray(mask, dtype=bool)
-        if self.params.mask_erosion_px:
-            eroded = cv2.erode(region.astype(np.uint8), disk(self.params.mask_erosion_px)) > 0
-            region = eroded if eroded.sum() >= self.params.min_points else region
-        cloud = point_cloud(self.clip.frames[t], self.depth[t], region, self.clip.intrinsics, self.params)
-        cloud.transform(self.start_from_camera[t])
-        return _Surface(np.asarray(cloud.points), np.asarray(cloud.normals))
+        return object_surface(self.clip, self.depth, t, mask, self.start_from_camera, self.params)
 
     def refine(self, t: int, mask: np.ndarray, motion: np.ndarray, tracked_start: np.ndarray,
                tracked_now: np.ndarray) -> np.ndarray:
