@@ -47,6 +47,16 @@ def corpus_for(seed: int, args) -> Path:
     return folder
 
 
+def error_line(name: str, clips: list[tuple[np.ndarray, np.ndarray]]) -> str:
+    """Position and rotation errors pooled over the frames of the clips (median / p90)."""
+    if not clips:
+        return f"{name}: none"
+    pos, rot = np.concatenate([c[0] for c in clips]) * 1000, np.concatenate([c[1] for c in clips])
+    pos, rot = pos[np.isfinite(pos)], rot[np.isfinite(rot)]
+    return (f"{name}: position {np.median(pos):.1f} / {np.percentile(pos, 90):.1f} mm, rotation "
+            f"{np.median(rot):.2f} / {np.percentile(rot, 90):.2f} deg (median / p90 over frames)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", default="11,22,33,44,55")
@@ -61,10 +71,11 @@ def main(argv=None) -> int:
     datasets = [d for d in args.datasets.split(",") if d]
     corpora = {seed: corpus_for(seed, args) for seed in seeds}
     broken = []
+    extracted: dict[str, dict] = {}  # config -> (seed, clip id) -> (position m, rotation deg) per frame
     for config_name in args.configs.split(","):
         ok, clean = defaultdict(int), defaultdict(int)  # (dataset, seed) -> count
         errors: dict[str, Counter] = defaultdict(Counter)
-        positions, rotations = [], []
+        extracted[config_name] = {}
         with tempfile.TemporaryDirectory(prefix="extract-yield-") as tmp:
             for seed, corpus in corpora.items():
                 for dataset in datasets:
@@ -78,8 +89,8 @@ def main(argv=None) -> int:
                     result = evaluate(corpus, dataset, lake, recorder)
                     ok[dataset, seed], clean[dataset, seed] = len(result["ok"]), len(result["clean"])
                     errors[dataset].update(result["errors"])
-                    positions += result["position_m"]
-                    rotations += result["rotation_deg"]
+                    for clip_id, position, rotation in zip(result["ok"], result["position_m"], result["rotation_deg"]):
+                        extracted[config_name][seed, clip_id] = (position, rotation)
         print(f"\n### {config_name}: clean clips extracted, per seed ({', '.join(map(str, seeds))}) and in all")
         print("| dataset | " + " | ".join(f"seed {s}" for s in seeds) + " | all | failures |")
         print("|---|" + "---|" * (len(seeds) + 2))
@@ -92,11 +103,13 @@ def main(argv=None) -> int:
             share = f"{total_ok}/{total} ({100 * total_ok / total:.0f}%)" if total else "0/0"
             print(f"| {dataset} | " + " | ".join(cells) + f" | {share} | "
                   + (", ".join(f"{name} {count}" for name, count in failures.most_common()) or "-") + " |")
-        if positions:
-            pos, rot = np.concatenate(positions) * 1000, np.concatenate(rotations)
-            pos, rot = pos[np.isfinite(pos)], rot[np.isfinite(rot)]
-            print(f"extracted clips: position {np.median(pos):.1f} / {np.percentile(pos, 90):.1f} mm, rotation "
-                  f"{np.median(rot):.2f} / {np.percentile(rot, 90):.2f} deg (median / p90 over frames)")
+        print(error_line("extracted clips", list(extracted[config_name].values())))
+    if len(extracted) > 1:  # configs that extract more clips are compared on the clips they all extract as well
+        common = set.intersection(*(set(clips) for clips in extracted.values()))
+        print(f"\n### the {len(common)} clips every config extracted, and the others each extracted")
+        for config_name, clips in extracted.items():
+            print(error_line(f"{config_name}: common", [clips[k] for k in sorted(common)]) + "; "
+                  + error_line(f"{len(clips) - len(common)} others", [v for k, v in clips.items() if k not in common]))
     for message in broken:
         print(f"broken: {message}", file=sys.stderr)
     return 1 if broken else 0

@@ -62,7 +62,7 @@ class SurfaceBridgeParams:
     mask_erosion_px: int = 1
     min_points: int = 20  # fewer visible object points at frame t: no surface to register
     # share of frame t's visible surface within the finest radius of the earlier one: what it shows is on the object
-    min_fitness: float = 0.3
+    min_fitness: float = 0.6
     min_constraint: float = 0.1  # directions the surface does not pin down keep the guess (a sphere's turn)
 
 
