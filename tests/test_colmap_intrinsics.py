@@ -43,21 +43,17 @@ def test_the_same_frames_give_the_same_estimate_and_the_cache_returns_it(video, 
     assert colmap.estimate_video_intrinsics(source) == estimated == first[0]
 
 
-@pytest.fixture(scope="module")
-def dead_end_video(tmp_path_factory):
-    """The fixture's video with the small head sway of the Aria sets (0.5-2 cm): COLMAP's first initial pair on it
-    is a dead end (2 of 24 frames registered, focal 178 px for 117.5), so `multiple_models` off dropped it."""
-    from tasks.synth import plan
-    from tasks.synth.layouts import ego4d
-
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(ego4d, "HEAD_SWAY_M", plan.HEAD_SWAY_M)
-        return one_video(tmp_path_factory.mktemp("colmap-dead-end"))
-
-
-def test_a_dead_end_first_model_is_followed_by_another_initial_pair(dead_end_video):
-    path, truth = dead_end_video
-    intrinsics, info = colmap.estimate_from_frames(colmap.sample_frames(path))
-    assert info["models"] >= 2  # the first initial pair registered too few frames; COLMAP tried another
-    assert info["registered"] == info["sampled"] == 24  # measured: 24 (the dead end: 2)
-    assert intrinsics.fx == pytest.approx(truth["fx"], rel=0.02)  # measured: -0.19 %
+def test_a_model_that_leaves_frames_out_is_followed_by_another_and_the_largest_is_kept(video):
+    """COLMAP's first initial pair can be a dead end (a model of 2-4 of 24 frames on some renderings of a video with
+    the Aria sets' small head sway; with `multiple_models` off the video was dropped). Which pair a rendering makes
+    a dead end is not stable across machines, so the frames here are two views that cannot connect: 14 frames of
+    the video, and 10 others mirrored (SIFT does not match mirrored features), a model of their own."""
+    path, truth = video
+    frames = colmap.sample_frames(path)
+    scene, mirrored = frames[::2] + frames[1:4:2], [f[:, ::-1].copy() for f in frames[5::2]]
+    assert (len(scene), len(mirrored)) == (14, 10)  # 10: COLMAP's min_model_size
+    for order in (scene + mirrored, mirrored + scene):
+        intrinsics, info = colmap.estimate_from_frames(order)
+        assert info["models"] >= 2  # COLMAP started again from another initial pair
+        assert len(scene) <= info["registered"] < len(order)  # the scene's model, not the mirrored one (measured: 15)
+        assert intrinsics.fx == pytest.approx(truth["fx"], rel=0.02)  # measured: -0.1 %, -1.0 %
