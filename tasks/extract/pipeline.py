@@ -6,7 +6,9 @@ An adapter decodes a clip's window into a `ClipInput`, builds the backends once,
 """
 from __future__ import annotations
 
+import functools
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -20,7 +22,7 @@ from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.segment import disk
-from tasks.extract.surface import SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface
+from tasks.extract.surface import Surface, SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface, object_surface
 from tasks.extract.track import Tracks, grid_points
 from tasks.geometry import quaternion_xyzw, rigid, transform_points
 
@@ -384,8 +386,8 @@ def _velocity_guess(motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray, 
     return rigid(rotation, c_b + step * (c_b - c_a) - rotation @ c_b)
 
 
-def _surface_bridge(frames: _ChainFrames, masks, motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray,
-                    last_good: int, t: int, params: SurfaceBridgeParams) -> _TrackedFit | None:
+def _surface_bridge(surface_at: Callable[[int], Surface], motion: np.ndarray, fitted: np.ndarray,
+                    centre: np.ndarray, last_good: int, t: int, params: SurfaceBridgeParams) -> _TrackedFit | None:
     """The fit last_good -> t by the object's surfaces (tasks/extract/surface.py) where no tracked point links
     them, from the guesses that the object was held still or kept its velocity since last_good (and moved by its
     visible surface's centroid, which the registration adds). Frame t's surface is registered onto the start
@@ -393,7 +395,7 @@ def _surface_bridge(frames: _ChainFrames, masks, motion: np.ndarray, fitted: np.
     shows a side the start frame did not see."""
     steps = (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t))
     for s in dict.fromkeys((0, last_good)):
-        fit = bridge_by_surface(frames.clip, frames.depth, masks, frames.start_from_camera, s, t,
+        fit = bridge_by_surface(surface_at(s), surface_at(t),
                                 [g @ motion[last_good] @ np.linalg.inv(motion[s]) for g in steps], params)
         if fit is not None:
             step = fit.transform @ motion[s] @ np.linalg.inv(motion[last_good])
@@ -456,6 +458,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     tracked = np.zeros(num_frames, dtype=int)
     tracked[0] = len(object_uv)
     surface_bridge = backends.config.surface_bridge
+    # each frame's object surface is built once: the start frame's is the source of every bridged frame
+    surface_at = functools.cache(lambda k: object_surface(clip, depth, k, masks[k], start_from_camera, surface_bridge))
     refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
                              backends.config.surface_icp) if backends.config.surface_icp.enabled else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
@@ -468,7 +472,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
             # kept 0: the chain re-seeds on a bridged frame
             result, base, kept = _bridge(frames, tracker, masks, last_good, t, p, timings), last_good, 0
         if result is None and surface_bridge.enabled and not predicted:
-            result = _surface_bridge(frames, masks, motion, fitted, start_centroid, last_good, t, surface_bridge)
+            result = _surface_bridge(surface_at, motion, fitted, start_centroid, last_good, t, surface_bridge)
         if result is None:
             if t - last_good > p.max_gap_frames:
                 raise TooFewTrackedPointsError(

@@ -67,13 +67,13 @@ class SurfaceBridgeParams:
 
 
 @dataclass(frozen=True)
-class _Surface:
+class Surface:
     points: np.ndarray  # (N, 3) start-camera coordinates
     normals: np.ndarray  # (N, 3)
 
 
 def object_surface(clip: ClipInput, depth: np.ndarray, t: int, mask: np.ndarray, start_from_camera: np.ndarray,
-                   params) -> _Surface:
+                   params) -> Surface:
     """Frame t's object surface (its mask's pixels lifted by depth, off the silhouette where enough remain) in
     start-camera coordinates, with normals."""
     region = np.asarray(mask, dtype=bool)
@@ -81,10 +81,10 @@ def object_surface(clip: ClipInput, depth: np.ndarray, t: int, mask: np.ndarray,
         eroded = cv2.erode(region.astype(np.uint8), disk(params.mask_erosion_px)) > 0
         region = eroded if eroded.sum() >= params.min_points else region
     if region.sum() < params.min_points:  # too few pixels for a surface (and Open3D's normals need some)
-        return _Surface(np.zeros((0, 3)), np.zeros((0, 3)))
+        return Surface(np.zeros((0, 3)), np.zeros((0, 3)))
     cloud = point_cloud(clip.frames[t], depth[t], region, clip.intrinsics, params)
     cloud.transform(start_from_camera[t])
-    return _Surface(np.asarray(cloud.points), np.asarray(cloud.normals))
+    return Surface(np.asarray(cloud.points), np.asarray(cloud.normals))
 
 
 @dataclass(frozen=True)
@@ -97,16 +97,15 @@ class BridgedFit:
     target_paired: np.ndarray  # (K, 3) at frame t
 
 
-def bridge_by_surface(clip: ClipInput, depth: np.ndarray, masks, start_from_camera: np.ndarray, s: int, t: int,
-                      guesses: list[np.ndarray], params: SurfaceBridgeParams) -> BridgedFit | None:
+def bridge_by_surface(source: Surface, target: Surface, guesses: list[np.ndarray],
+                      params: SurfaceBridgeParams) -> BridgedFit | None:
     """The object's motion from frame s to frame t where no tracked point links them (the hand sweeps over a
-    sparsely textured object, a fast turn), from the object's own surfaces: frame t's visible surface is registered
-    onto frame s's by the constrained point-to-plane ICP, from each guess of the motion in turn and from the shift of
-    the visible surface's centroid; the best-fitting registration is kept when at least `min_fitness` of frame t's
-    surface lies on frame s's. Frame t's surface is the one moved: the hand closing over the object hides part of
-    it, and what is still seen lay on it before."""
-    source = object_surface(clip, depth, s, masks[s], start_from_camera, params)
-    target = object_surface(clip, depth, t, masks[t], start_from_camera, params)
+    sparsely textured object, a fast turn), from the object's own surfaces at s (`source`) and t (`target`,
+    `object_surface`): frame t's visible surface is registered onto frame s's by the constrained point-to-plane
+    ICP, from each guess of the motion in turn and from the shift of the visible surface's centroid; the
+    best-fitting registration is kept when at least `min_fitness` of frame t's surface lies on frame s's. Frame t's
+    surface is the one moved: the hand closing over the object hides part of it, and what is still seen lay on it
+    before."""
     if len(source.points) < params.min_points or len(target.points) < params.min_points:
         return None
     centre = target.points.mean(axis=0)
@@ -141,7 +140,7 @@ class SurfaceRefiner:
         # the object's radius: turns scaled by it compare with shifts in the degeneracy test
         self.radius = float(np.sqrt(((self.source - self.centre) ** 2).sum(axis=1).mean())) if len(self.source) else 0
 
-    def _surface(self, t: int, mask: np.ndarray) -> _Surface:
+    def _surface(self, t: int, mask: np.ndarray) -> Surface:
         return object_surface(self.clip, self.depth, t, mask, self.start_from_camera, self.params)
 
     def refine(self, t: int, mask: np.ndarray, motion: np.ndarray, tracked_start: np.ndarray,
