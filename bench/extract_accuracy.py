@@ -72,6 +72,8 @@ CONFIGS = {
     # `auto` before stage 4 bridged lost tracks by the object's surface and clips started at the object's first sight
     "auto-v1": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(enabled=False),
                              pipeline=PipelineParams(max_first_sight_fraction=0.0)),
+    # `auto` before the hand that hides the object carried it across the gap (docs/extraction.md, `surface_bridge`)
+    "no-carry": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(hand_carry=False)),
     # more frames bridged by the surface, worse ones among them (docs/extraction.md, `surface_bridge`)
     "bridge-loose": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(min_fitness=0.3)),
     # the tracking of session 7: 15 px KLT windows, object points as dense as the 800-point cap allows

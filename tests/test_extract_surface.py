@@ -118,6 +118,24 @@ def test_frames_no_track_links_are_registered_by_the_object_surface():
     assert np.median(position[5:13]) < 0.003 and np.max(position) < 0.005, position.round(4)
 
 
+def test_the_hand_that_hides_the_object_carries_it_across_the_gap():
+    """A box held behind the hand that carries it: over the frames where none of it shows, the hand moving with it
+    carries its pose (no point of the box is in those fits), instead of the clip failing."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1, held_by_hand=True)
+    slam = ExtractConfig(camera_motion="slam")
+    with pytest.raises(TooFewTrackedPointsError, match="frames 9-15"):
+        extract(toy.clip, build_backends(dataclasses.replace(slam, surface_bridge=SurfaceBridgeParams(hand_carry=False))))
+    extraction = extract(toy.clip, build_backends(slam))
+    carried = np.nonzero(extraction.tracked_points == 0)[0]
+    assert carried.tolist() == [9, 10, 11, 12, 13]
+    rotation = np.array([rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, toy.start_rotations)])
+    position = np.linalg.norm(extraction.positions - toy.start_positions, axis=1)
+    # The tracked fit of the sliver of box that shows has drifted by frame 8 (10 degrees, 21 mm); carried by the
+    # hand, the hidden frames keep that pose's error and add little to it (measured: 0.5 degree, 2 mm).
+    assert np.abs(rotation[carried] - rotation[8]).max() < 1.5, rotation.round(2)
+    assert np.abs(position[carried] - position[8]).max() < 0.004, position.round(4)
+
+
 def test_a_clip_starts_where_its_object_comes_into_sight():
     toy = make_clip(num_frames=20, size=(240, 320), seed=1)
     hidden = dataclasses.replace(toy.clip, masks=toy.clip.masks.copy())

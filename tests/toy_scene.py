@@ -57,6 +57,15 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return rigid(np.stack([right, np.cross(forward, right), forward], axis=1), eye)
 
 
+def _in_front(world_from_object: np.ndarray, eye: np.ndarray, distance: float) -> np.ndarray:
+    """object_from_hand: a block `distance` from the object toward the camera at `eye`, its broad face turned to
+    the camera and tilted so that its sides show too."""
+    toward = np.linalg.inv(world_from_object)[:3, :3] @ (eye - world_from_object[:3, 3])
+    toward /= np.linalg.norm(toward)
+    facing = look_at(np.zeros(3), -toward)[:3, :3]  # camera-like axes: z away from the camera
+    return rigid(facing @ rotation_from_axis_angle([1.0, 1.0, 0.0], 0.6), distance * toward)
+
+
 def _lookup(texture: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Bilinear, wrapping texture lookup at surface coordinates in metres: (N,) -> (N, 3)."""
     size = texture.shape[0]
@@ -142,11 +151,15 @@ def _ease(fraction: np.ndarray) -> np.ndarray:
 
 def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: float = 20.0, camera_motion: bool = True,
               object_translation=(0.10, 0.04, 0.08), object_rotation_deg: float = 35.0, seed: int = 0,
-              clip_id: str = "toy-clip", occluded_frames: tuple[int, int] | None = None) -> ToyClip:
+              clip_id: str = "toy-clip", occluded_frames: tuple[int, int] | None = None,
+              held_by_hand: bool = False) -> ToyClip:
     """A clip of a box picked up, carried and turned while the camera sways like a head; frame 0 is the start.
 
     `occluded_frames` (first, last): over those frames a textured plate (the "hand", marked in `hand_masks`) slides
-    across halfway between the camera and the box and hides it completely; elsewhere it is out of view."""
+    across halfway between the camera and the box and hides it completely; elsewhere it is out of view.
+    `held_by_hand`: a textured block (the "hand", marked in `hand_masks`) 8 cm in front of the box, tilted, moves
+    rigidly with it over the whole clip, as the hand that carries it: 4-8 % of the box shows at the ends of a
+    20-frame clip, none mid-clip."""
     rng = np.random.default_rng(seed)
     height, width = size
     focal = 0.9 * width
@@ -172,9 +185,13 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     world_from_camera = np.stack([look_at(eye + sway[i], target + gaze[i]) for i in range(num_frames)])
 
     occluder = Box(np.array([0.06, 0.06, 0.005]), smooth_texture(rng))
+    hand = Box(np.array([0.055, 0.045, 0.012]), smooth_texture(rng))
+    object_from_hand = _in_front(world_from_object[num_frames // 2], eye, 0.08)
     frames, depth, masks, hands = [], [], [], []
     for i in range(num_frames):
         boxes = [(moving, world_from_object[i]), (static, world_from_static)]
+        if held_by_hand:
+            boxes.append((hand, world_from_object[i] @ object_from_hand))
         if occluded_frames is not None and occluded_frames[0] <= i <= occluded_frames[1]:
             # Facing the camera, halfway to the box, sliding 1 cm per frame across the view.
             camera_from_plate = rigid(np.eye(3), np.zeros(3))
@@ -187,7 +204,7 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
 
     clip = ClipInput(clip_id=clip_id, object_name="box", frames=frames, timestamps=np.arange(num_frames) / fps,
                      intrinsics=intrinsics, depth=depth, masks=masks, world_from_camera=world_from_camera,
-                     dataset="toy", hand_masks=hands if occluded_frames is not None else None)
+                     dataset="toy", hand_masks=hands if occluded_frames is not None or held_by_hand else None)
     start_positions, start_rotations = ground_truth(clip, world_from_object)
     return ToyClip(clip, world_from_object, start_positions, start_rotations)
 

@@ -22,7 +22,8 @@ from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.segment import disk
-from tasks.extract.surface import Surface, SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface, object_surface
+from tasks.extract.surface import (Surface, SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface, hand_surface,
+                                   object_surface)
 from tasks.extract.track import Tracks, grid_points
 from tasks.geometry import quaternion_xyzw, rigid, transform_points
 
@@ -386,23 +387,53 @@ def _velocity_guess(motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray, 
     return rigid(rotation, c_b + step * (c_b - c_a) - rotation @ c_b)
 
 
-def _surface_bridge(surface_at: Callable[[int], Surface], motion: np.ndarray, fitted: np.ndarray,
-                    centre: np.ndarray, last_good: int, t: int, params: SurfaceBridgeParams) -> _TrackedFit | None:
-    """The fit last_good -> t by the object's surfaces (tasks/extract/surface.py) where no tracked point links
-    them, from the guesses that the object was held still or kept its velocity since last_good (and moved by its
-    visible surface's centroid, which the registration adds). Frame t's surface is registered onto the start
-    frame's, so that a run of bridged frames does not add up their errors, and onto last_good's where the object
-    shows a side the start frame did not see."""
+def _surface_bridge(surface_at: Callable[[int], Surface], sources: tuple[int, ...], motion: np.ndarray,
+                    fitted: np.ndarray, centre: np.ndarray, last_good: int, t: int, params: SurfaceBridgeParams,
+                    object_points_paired: bool = True) -> _TrackedFit | None:
+    """The fit last_good -> t by surfaces (tasks/extract/surface.py) where no tracked point links them: frame t's
+    surface registered onto each source frame's in turn, from the guesses that the object was held still or kept its
+    velocity since last_good (and moved by the visible surface's centroid, which the registration adds). The first
+    source that fits wins; registering onto an early frame keeps a run of bridged frames from adding up their
+    errors, onto last_good's covers what that frame did not show. `object_points_paired` False: the paired points
+    are not the object's (the hand that holds it), so the frame counts no tracked object points."""
     steps = (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t))
-    for s in dict.fromkeys((0, last_good)):
+    for s in dict.fromkeys(sources):
         fit = bridge_by_surface(surface_at(s), surface_at(t),
                                 [g @ motion[last_good] @ np.linalg.inv(motion[s]) for g in steps], params)
         if fit is not None:
             step = fit.transform @ motion[s] @ np.linalg.inv(motion[last_good])
-            return _TrackedFit(step[:3, :3], step[:3, 3], np.ones(len(fit.source_paired), dtype=bool),
+            paired = np.full(len(fit.source_paired) if object_points_paired else 0, True)
+            return _TrackedFit(step[:3, :3], step[:3, 3], paired,
                                transform_points(motion[last_good] @ np.linalg.inv(motion[s]), fit.source_paired),
                                fit.target_paired)
     return None
+
+
+def _hidden_by_hand(frames: _ChainFrames, start_surface: Surface, motion: np.ndarray, fitted: np.ndarray,
+                    centre: np.ndarray, last_good: int, t: int) -> bool:
+    """Whether the hand hides most of the object at frame t: most of its start surface, moved to where the object
+    would be at its last fitted velocity, projects onto frame t's hand pixels. (A tray that turned its seen face
+    away is not hidden by the hand, and the hand's turn would not carry it: its surface lands on itself.)"""
+    if not len(start_surface.points):
+        return False
+    expected = _velocity_guess(motion, fitted, centre, last_good, t) @ motion[last_good]
+    camera = transform_points(np.linalg.inv(frames.start_from_camera[t]) @ expected, start_surface.points)
+    camera = camera[camera[:, 2] > 0]
+    hands = frames.clip.hand_masks[t]
+    uv = np.round(project(camera, frames.clip.intrinsics)).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < hands.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < hands.shape[0])
+    return bool(inside.any()) and float(hands[uv[inside, 1], uv[inside, 0]].mean()) > 0.5
+
+
+def _carrying_hand(frames: _ChainFrames, motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray,
+                   last_good: int, params: SurfaceBridgeParams) -> Callable[[int], Surface]:
+    """Frame k's hand around the object's fitted place (a frame not fitted yet: where the object would be at its
+    last fitted velocity)."""
+    def at(k: int) -> Surface:
+        m = motion[k] if fitted[k] else _velocity_guess(motion, fitted, centre, last_good, k) @ motion[last_good]
+        place = transform_points(m, centre[None])[0]
+        return hand_surface(frames.clip, frames.depth, k, frames.start_from_camera, place, params)
+    return at
 
 
 def _fill_gaps(positions: np.ndarray, rotations: np.ndarray, fitted: np.ndarray) -> None:
@@ -442,10 +473,12 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     `reseed_fraction` of its seeding size, a new set is sampled from frame t's mask and continues the chain; a point
     leaving frame t's mask (by `mask_slack_px`) counts as lost, since it went onto the hand that covers the object.
     When no fit is possible (the hand hides the object, every track is lost), each following frame is bridged
-    directly to the last fitted frame: points sampled on that frame's mask, tracked over the two frames. The frames
-    in between are interpolated (position linear, rotation slerp), a trailing gap holds the last pose, and the clip
-    fails only when the gap exceeds `max_gap_frames`. The material point convention is unchanged: position(t) is
-    the start surface centroid moved by M(t)."""
+    directly to the last fitted frame: points sampled on that frame's mask, tracked over the two frames; failing
+    that (oracle masks), by the object's visible surface registered onto the start frame's or the last fitted
+    frame's, and where the hand hides most of it, by the hand that carries it (`surface_bridge`). The frames still
+    without a fit are interpolated (position linear, rotation slerp), a trailing gap holds the last pose, and the
+    clip fails only when the gap exceeds `max_gap_frames`. The material point convention is unchanged: position(t)
+    is the start surface centroid moved by M(t)."""
     p, tracker, num_frames = backends.config.pipeline, backends.tracker, clip.num_frames
     predicted = isinstance(masks, _PredictedMasks)
     grown = None if predicted else np.asarray(masks, dtype=bool) if p.mask_slack_px == 0 else np.stack(
@@ -460,6 +493,11 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     surface_bridge = backends.config.surface_bridge
     # each frame's object surface is built once: the start frame's is the source of every bridged frame
     surface_at = functools.cache(lambda k: object_surface(clip, depth, k, masks[k], start_from_camera, surface_bridge))
+    # Where the hand hides most of the object it holds, the object moves with the hand: frame t's hand registered
+    # onto the hand of the last frame the object's own points fitted (the hand was not there at the start), or of
+    # the last fitted frame
+    carry_hand = surface_bridge.hand_carry and clip.hand_masks is not None
+    anchor = 0
     refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
                              backends.config.surface_icp) if backends.config.surface_icp.enabled else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
@@ -472,7 +510,13 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
             # kept 0: the chain re-seeds on a bridged frame
             result, base, kept = _bridge(frames, tracker, masks, last_good, t, p, timings), last_good, 0
         if result is None and surface_bridge.enabled and not predicted:
-            result = _surface_bridge(surface_at, motion, fitted, start_centroid, last_good, t, surface_bridge)
+            result = _surface_bridge(surface_at, (0, last_good), motion, fitted, start_centroid, last_good, t,
+                                     surface_bridge)
+            if result is None and carry_hand and _hidden_by_hand(frames, surface_at(0), motion, fitted,
+                                                                 start_centroid, last_good, t):
+                hand = _carrying_hand(frames, motion, fitted, start_centroid, last_good, surface_bridge)
+                result = _surface_bridge(hand, (anchor, last_good), motion, fitted, start_centroid, last_good, t,
+                                         surface_bridge, object_points_paired=False)
         if result is None:
             if t - last_good > p.max_gap_frames:
                 raise TooFewTrackedPointsError(
@@ -488,6 +532,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         tracked[t] = int(result.inliers.sum())
         fitted[t] = True
         last_good = t
+        if tracked[t]:
+            anchor = t
         if predicted:
             masks.set(t, motion[t])
         if kept < max(p.min_object_points, p.reseed_fraction * seeded_count) and t < num_frames - 1:

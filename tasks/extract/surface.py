@@ -64,6 +64,10 @@ class SurfaceBridgeParams:
     # share of frame t's visible surface within the finest radius of the earlier one: what it shows is on the object
     min_fitness: float = 0.6
     min_constraint: float = 0.1  # directions the surface does not pin down keep the guess (a sphere's turn)
+    # Where the hand hides most of the object it holds, the object moves with the hand: frame t's hand near the
+    # object is registered onto the hand of an earlier fitted frame (clips whose data marks the hands)
+    hand_carry: bool = True
+    carry_radius_m: float = 0.20  # a hand's length (an adult's is about 19 cm): the palm and fingers, not the arm
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,16 @@ def object_surface(clip: ClipInput, depth: np.ndarray, t: int, mask: np.ndarray,
     cloud = point_cloud(clip.frames[t], depth[t], region, clip.intrinsics, params)
     cloud.transform(start_from_camera[t])
     return Surface(np.asarray(cloud.points), np.asarray(cloud.normals))
+
+
+def hand_surface(clip: ClipInput, depth: np.ndarray, t: int, start_from_camera: np.ndarray, centre: np.ndarray,
+                 params: SurfaceBridgeParams) -> Surface:
+    """Frame t's hand near the object it holds: the hand's pixels lifted by depth, those within `carry_radius_m` of
+    the object's place `centre` (start-camera coordinates), so that the arm further off does not count. The object's
+    own pixels stay out: at the source frame they would give the registration a surface that frame t lacks."""
+    surface = object_surface(clip, depth, t, clip.hand_masks[t], start_from_camera, params)
+    near = np.linalg.norm(surface.points - centre, axis=1) <= params.carry_radius_m
+    return Surface(surface.points[near], surface.normals[near])
 
 
 @dataclass(frozen=True)
