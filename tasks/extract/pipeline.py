@@ -412,17 +412,20 @@ def _surface_bridge(surface_at: Callable[[int], Surface], sources: tuple[int, ..
 def _hidden_by_hand(frames: _ChainFrames, start_surface: Surface, motion: np.ndarray, fitted: np.ndarray,
                     centre: np.ndarray, last_good: int, t: int) -> bool:
     """Whether the hand hides most of the object at frame t: most of its start surface, moved to where the object
-    would be at its last fitted velocity, projects onto frame t's hand pixels. (A tray that turned its seen face
-    away is not hidden by the hand, and the hand's turn would not carry it: its surface lands on itself.)"""
+    would be if held still or moving on at its last fitted velocity since last_good, projects onto frame t's hand
+    pixels. (A tray that turned its seen face away is not hidden by the hand, and the hand's turn would not carry
+    it: its surface lands on itself.)"""
     if not len(start_surface.points):
         return False
-    expected = _velocity_guess(motion, fitted, centre, last_good, t) @ motion[last_good]
-    camera = transform_points(np.linalg.inv(frames.start_from_camera[t]) @ expected, start_surface.points)
-    camera = camera[camera[:, 2] > 0]
     hands = frames.clip.hand_masks[t]
-    uv = np.round(project(camera, frames.clip.intrinsics)).astype(int)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < hands.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < hands.shape[0])
-    return bool(inside.any()) and float(hands[uv[inside, 1], uv[inside, 0]].mean()) > 0.5
+    for step in (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t)):
+        camera = transform_points(np.linalg.inv(frames.start_from_camera[t]) @ step @ motion[last_good],
+                                  start_surface.points)
+        uv = np.round(project(camera[camera[:, 2] > 0], frames.clip.intrinsics)).astype(int)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < hands.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < hands.shape[0])
+        if inside.any() and hands[uv[inside, 1], uv[inside, 0]].mean() > 0.5:
+            return True
+    return False
 
 
 def _carrying_hand(frames: _ChainFrames, motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray,
