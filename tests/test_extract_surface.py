@@ -124,7 +124,8 @@ def test_the_hand_that_hides_the_object_carries_it_across_the_gap():
     toy = make_clip(num_frames=20, size=(240, 320), seed=1, held_by_hand=True)
     slam = ExtractConfig(camera_motion="slam")
     with pytest.raises(TooFewTrackedPointsError, match="frames 9-15"):
-        extract(toy.clip, build_backends(dataclasses.replace(slam, surface_bridge=SurfaceBridgeParams(hand_carry=False))))
+        no_carry = dataclasses.replace(slam, surface_bridge=SurfaceBridgeParams(hand_carry=False))
+        extract(toy.clip, build_backends(no_carry))
     extraction = extract(toy.clip, build_backends(slam))
     carried = np.nonzero(extraction.tracked_points == 0)[0]
     assert carried.tolist() == [9, 10, 11, 12, 13]

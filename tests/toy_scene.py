@@ -185,8 +185,9 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     world_from_camera = np.stack([look_at(eye + sway[i], target + gaze[i]) for i in range(num_frames)])
 
     occluder = Box(np.array([0.06, 0.06, 0.005]), smooth_texture(rng))
-    hand = Box(np.array([0.055, 0.045, 0.012]), smooth_texture(rng))
-    object_from_hand = _in_front(world_from_object[num_frames // 2], eye, 0.08)
+    if held_by_hand:
+        hand = Box(np.array([0.055, 0.045, 0.012]), smooth_texture(rng))
+        object_from_hand = _in_front(world_from_object[num_frames // 2], eye, 0.08)
     frames, depth, masks, hands = [], [], [], []
     for i in range(num_frames):
         boxes = [(moving, world_from_object[i]), (static, world_from_static)]

@@ -248,6 +248,17 @@ class _PointSet:
     drifted: np.ndarray  # (N,)
 
 
+def _pixels_in_frame(points: np.ndarray, motion: np.ndarray, start_from_camera: np.ndarray, intrinsics,
+                    shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Start-camera points moved by `motion` and seen from a frame whose camera is `start_from_camera`: the
+    integer pixels (K, 2) of those that land in the image (height, width) in front of the camera, and their depths."""
+    camera = transform_points(np.linalg.inv(start_from_camera) @ motion, points)
+    uv = np.round(project(camera, intrinsics)).astype(int)
+    height, width = shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < width) & (uv[:, 1] < height) & (camera[:, 2] > 0)
+    return uv[inside], camera[inside, 2]
+
+
 class _PredictedMasks:
     """Object masks of later frames for segmenters that give the start frame only: the start mask's surface moved
     by the object motion fitted so far, projected into frame t, kept where frame t's depth agrees with it (within
@@ -266,11 +277,8 @@ class _PredictedMasks:
 
     def set(self, t: int, motion: np.ndarray) -> None:
         """Frame t's mask from its fitted object motion (start-camera coordinates)."""
-        camera = transform_points(np.linalg.inv(self.start_from_camera[t]) @ motion, self.points)
-        uv = np.round(project(camera, self.clip.intrinsics)).astype(int)
         height, width = self.depth.shape[1:]
-        inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < width) & (uv[:, 1] < height) & (camera[:, 2] > 0)
-        uv, z = uv[inside], camera[inside, 2]
+        uv, z = _pixels_in_frame(self.points, motion, self.start_from_camera[t], self.clip.intrinsics, (height, width))
         seen = self.depth[t][uv[:, 1], uv[:, 0]]
         agree = depth_agrees(seen, z, self.tolerance_m)
         mask = np.zeros((height, width), np.uint8)
@@ -397,8 +405,9 @@ def _surface_bridge(surface_at: Callable[[int], Surface], sources: tuple[int, ..
     errors, onto last_good's covers what that frame did not show. `object_points_paired` False: the paired points
     are not the object's (the hand that holds it), so the frame counts no tracked object points."""
     steps = (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t))
+    target = surface_at(t)
     for s in dict.fromkeys(sources):
-        fit = bridge_by_surface(surface_at(s), surface_at(t),
+        fit = bridge_by_surface(surface_at(s), target,
                                 [g @ motion[last_good] @ np.linalg.inv(motion[s]) for g in steps], params)
         if fit is not None:
             step = fit.transform @ motion[s] @ np.linalg.inv(motion[last_good])
@@ -419,22 +428,23 @@ def _hidden_by_hand(frames: _ChainFrames, start_surface: Surface, motion: np.nda
         return False
     hands = frames.clip.hand_masks[t]
     for step in (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t)):
-        camera = transform_points(np.linalg.inv(frames.start_from_camera[t]) @ step @ motion[last_good],
-                                  start_surface.points)
-        uv = np.round(project(camera[camera[:, 2] > 0], frames.clip.intrinsics)).astype(int)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < hands.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < hands.shape[0])
-        if inside.any() and hands[uv[inside, 1], uv[inside, 0]].mean() > 0.5:
+        uv, _ = _pixels_in_frame(start_surface.points, step @ motion[last_good], frames.start_from_camera[t],
+                                frames.clip.intrinsics, hands.shape)
+        if len(uv) and hands[uv[:, 1], uv[:, 0]].mean() > 0.5:
             return True
     return False
 
 
-def _carrying_hand(frames: _ChainFrames, motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray,
-                   last_good: int, params: SurfaceBridgeParams) -> Callable[[int], Surface]:
-    """Frame k's hand around the object's fitted place (a frame not fitted yet: where the object would be at its
-    last fitted velocity)."""
+def _carrying_hand(fitted_hand: Callable[[int], Surface], frames: _ChainFrames, motion: np.ndarray,
+                   fitted: np.ndarray, centre: np.ndarray, last_good: int,
+                   params: SurfaceBridgeParams) -> Callable[[int], Surface]:
+    """Frame k's hand around the object's place: a fitted frame's around its fit (`fitted_hand`, built once per
+    frame), frame t's around where the object would be at its last fitted velocity."""
     def at(k: int) -> Surface:
-        m = motion[k] if fitted[k] else _velocity_guess(motion, fitted, centre, last_good, k) @ motion[last_good]
-        place = transform_points(m, centre[None])[0]
+        if fitted[k]:
+            return fitted_hand(k)
+        place = transform_points(_velocity_guess(motion, fitted, centre, last_good, k) @ motion[last_good],
+                                 centre[None])[0]
         return hand_surface(frames.clip, frames.depth, k, frames.start_from_camera, place, params)
     return at
 
@@ -500,6 +510,9 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     # onto the hand of the last frame the object's own points fitted (the hand was not there at the start), or of
     # the last fitted frame
     carry_hand = surface_bridge.hand_carry and clip.hand_masks is not None
+    fitted_hand = functools.cache(lambda k: hand_surface(clip, depth, k, start_from_camera,
+                                                         transform_points(motion[k], start_centroid[None])[0],
+                                                         surface_bridge))
     anchor = 0
     refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
                              backends.config.surface_icp) if backends.config.surface_icp.enabled else None
@@ -517,7 +530,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                                      surface_bridge)
             if result is None and carry_hand and _hidden_by_hand(frames, surface_at(0), motion, fitted,
                                                                  start_centroid, last_good, t):
-                hand = _carrying_hand(frames, motion, fitted, start_centroid, last_good, surface_bridge)
+                hand = _carrying_hand(fitted_hand, frames, motion, fitted, start_centroid, last_good, surface_bridge)
                 result = _surface_bridge(hand, (anchor, last_good), motion, fitted, start_centroid, last_good, t,
                                          surface_bridge, object_points_paired=False)
         if result is None:
