@@ -8,6 +8,7 @@ dataset into a temporary lake and scored against the ground truth.
 
     MUJOCO_GL=egl .venv/bin/python bench/extract_yield.py --seeds 11,22,33,44,55 --corpora /tmp/yield
     MUJOCO_GL=egl .venv/bin/python bench/extract_yield.py --seeds 11 --clips 3 --configs auto,klt-15-dense
+    MUJOCO_GL=egl .venv/bin/python bench/extract_yield.py --seeds 66 --datasets hdepic --per-clip
 
 Exits non-zero when the run breaks (an adapter or a unit fails).
 """
@@ -65,6 +66,7 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", type=int, default=3, help="actions per dataset and seed")
     ap.add_argument("--fisheye-size", type=int, default=448)
     ap.add_argument("--pinhole-size", default="448x336")
+    ap.add_argument("--per-clip", action="store_true", help="one line per clean clip: its object, error or failure")
     ap.add_argument("--corpora", type=Path, default=Path(tempfile.gettempdir()) / "egolake-yield-corpora")
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -88,6 +90,9 @@ def main(argv=None) -> int:
                     broken += [f"{config_name} seed {seed} {dataset}: {message}" for message in failed_units]
                     result = evaluate(corpus, dataset, lake, recorder)
                     ok[dataset, seed], clean[dataset, seed] = len(result["ok"]), len(result["clean"])
+                    if args.per_clip:
+                        print("\n".join(f"{config_name} seed {seed} {dataset}: {line}"
+                                         for line in result["clip_lines"]))
                     errors[dataset].update(result["errors"])
                     for clip_id, position, rotation in zip(result["ok"], result["position_m"], result["rotation_deg"]):
                         extracted[config_name][seed, clip_id] = (position, rotation)
@@ -110,6 +115,8 @@ def main(argv=None) -> int:
         for config_name, clips in extracted.items():
             print(error_line(f"{config_name}: common", [clips[k] for k in sorted(common)]) + "; "
                   + error_line(f"{len(clips) - len(common)} others", [v for k, v in clips.items() if k not in common]))
+            for seed, clip_id in sorted(k for k in clips if k not in common):
+                print("    " + error_line(f"seed {seed} {clip_id}", [clips[seed, clip_id]]))
     for message in broken:
         print(f"broken: {message}", file=sys.stderr)
     return 1 if broken else 0

@@ -137,6 +137,18 @@ def test_the_hand_that_hides_the_object_carries_it_across_the_gap():
     assert np.abs(position[carried] - position[8]).max() < 0.004, position.round(4)
 
 
+def test_the_hand_carries_only_a_gap_that_would_fail_the_clip():
+    """A gap the clip survives without the hand (here: `max_gap_frames` longer than it) keeps the fits of the
+    object's own points and the interpolation between them: the hand's turn, acting over the distance between hand
+    and object, carries a pose worse than that."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1, held_by_hand=True)
+    survives = ExtractConfig(camera_motion="slam", pipeline=PipelineParams(max_gap_frames=12))
+    no_carry = dataclasses.replace(survives, surface_bridge=SurfaceBridgeParams(hand_carry=False))
+    extraction = extract(toy.clip, build_backends(survives))
+    assert extraction.row() == extract(toy.clip, build_backends(no_carry)).row()
+    assert (extraction.tracked_points[9:] == 0).all() and (extraction.tracked_points[:9] > 0).all()
+
+
 def test_a_clip_starts_where_its_object_comes_into_sight():
     toy = make_clip(num_frames=20, size=(240, 320), seed=1)
     hidden = dataclasses.replace(toy.clip, masks=toy.clip.masks.copy())

@@ -488,9 +488,10 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     When no fit is possible (the hand hides the object, every track is lost), each following frame is bridged
     directly to the last fitted frame: points sampled on that frame's mask, tracked over the two frames; failing
     that (oracle masks), by the object's visible surface registered onto the start frame's or the last fitted
-    frame's, and where the hand hides most of it, by the hand that carries it (`surface_bridge`). The frames still
-    without a fit are interpolated (position linear, rotation slerp), a trailing gap holds the last pose, and the
-    clip fails only when the gap exceeds `max_gap_frames`. The material point convention is unchanged: position(t)
+    frame's (`surface_bridge`). The frames still without a fit are interpolated (position linear, rotation slerp) and
+    a trailing gap holds the last pose. A gap longer than `max_gap_frames` is fitted again with one more fallback:
+    where the hand hides most of the object, the hand that carries it; the clip fails only when that gap stays too
+    long. The material point convention is unchanged: position(t)
     is the start surface centroid moved by M(t)."""
     p, tracker, num_frames = backends.config.pipeline, backends.tracker, clip.num_frames
     predicted = isinstance(masks, _PredictedMasks)
@@ -519,7 +520,11 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
     seeded_count = len(object_uv)
     last_good = 0
-    for t in range(1, num_frames):
+    # the hand carries the object only across a gap that would otherwise fail the clip: a short gap is interpolated
+    # better than the hand's turn, acting over the hand-object distance, carries it
+    carrying = False
+    t = 1
+    while t < num_frames:
         result, kept = _follow(frames, current, t, p)
         base = current.start
         if result is None:
@@ -528,16 +533,21 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         if result is None and surface_bridge.enabled and not predicted:
             result = _surface_bridge(surface_at, (0, last_good), motion, fitted, start_centroid, last_good, t,
                                      surface_bridge)
-            if result is None and carry_hand and _hidden_by_hand(frames, surface_at(0), motion, fitted,
+            if result is None and carrying and _hidden_by_hand(frames, surface_at(0), motion, fitted,
                                                                  start_centroid, last_good, t):
                 hand = _carrying_hand(fitted_hand, frames, motion, fitted, start_centroid, last_good, surface_bridge)
                 result = _surface_bridge(hand, (anchor, last_good), motion, fitted, start_centroid, last_good, t,
                                          surface_bridge, object_points_paired=False)
         if result is None:
             if t - last_good > p.max_gap_frames:
+                if carry_hand and not carrying:
+                    # nothing changed since last_good: the gap's frames are fitted again, now also by the hand
+                    carrying, t = True, last_good + 1
+                    continue
                 raise TooFewTrackedPointsError(
                     f"clip {clip.clip_id}: frames {last_good + 1}-{t}: too few object points for a rigid fit over "
                     f"{t - last_good} frames, more than {p.max_gap_frames}")
+            t += 1
             continue
         motion[t] = rigid(result.rotation, result.translation) @ motion[base]
         if refiner is not None:
@@ -549,13 +559,14 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         fitted[t] = True
         last_good = t
         if tracked[t]:
-            anchor = t
+            anchor, carrying = t, False
         if predicted:
             masks.set(t, motion[t])
         if kept < max(p.min_object_points, p.reseed_fraction * seeded_count) and t < num_frames - 1:
             uv = object_points(masks[t], depth[t], p)
             if len(uv) >= p.min_object_points:
                 current, seeded_count = _point_set(frames, tracker, t, uv, timings), len(uv)
+        t += 1
 
     positions = np.array([transform_points(m, start_centroid[None])[0] for m in motion])
     rotations = motion[:, :3, :3].copy()
