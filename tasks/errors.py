@@ -29,6 +29,11 @@ class TooFewTrackedPointsError(ExtractionError):
     """Too few object or background points survived tracking (or had valid depth) in some frame."""
 
 
+class StartNotLinkedError(TooFewTrackedPointsError):
+    """No frame after the start frame could be fitted to it for longer than the gap allowed: what the start frame
+    shows of the object (a sliver coming into sight) is too little to follow."""
+
+
 class RegistrationError(ExtractionError):
     """Camera-motion removal failed: too few background points, or a registration below the fitness floor."""
 

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tasks.errors import EmptyMaskError, TooFewTrackedPointsError
+from tasks.errors import EmptyMaskError, StartNotLinkedError, TooFewTrackedPointsError
 from tasks.extract import ExtractConfig, build_backends, extract
 from tasks.extract.action import Bounds, trim_clip
 from tasks.extract.backends import PipelineParams
@@ -163,3 +163,18 @@ def test_a_clip_starts_where_its_object_comes_into_sight():
     hidden.masks[:11] = False  # in sight only over the last 9 of 20 frames: more than half of the window is gone
     with pytest.raises(EmptyMaskError):
         extract(hidden, build_backends(ExtractConfig()))
+
+
+def test_a_start_that_no_later_frame_fits_to_gives_way_to_the_next_sight():
+    """An object glimpsed as the window opens and hidden at once (or a sliver too small to follow): no frame fits to
+    that start, so the clip starts at the next frame in sight, as if it had come into sight there."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1)
+    glimpsed = dataclasses.replace(toy.clip, masks=toy.clip.masks.copy())
+    glimpsed.masks[1:8] = False  # frames 1-7: 7 frames without a fit, more than max_gap_frames (6)
+    with pytest.raises(StartNotLinkedError, match="frames 1-7 after its start frame"):
+        extract(glimpsed, build_backends(ExtractConfig(pipeline=PipelineParams(max_first_sight_fraction=0.0))))
+    late = extract(glimpsed, build_backends(ExtractConfig()))
+    assert late.clip.timestamps[0] == toy.clip.timestamps[8]
+    trimmed = extract(trim_clip(toy.clip, Bounds(float(toy.clip.timestamps[8]), float(toy.clip.timestamps[-1]))),
+                      build_backends(ExtractConfig()))
+    assert late.row() == trimmed.row()

@@ -9,14 +9,14 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from tasks.camera.pinhole import backproject, project, sample_depth
-from tasks.errors import EmptyMaskError, RotationFitError, TooFewTrackedPointsError
+from tasks.errors import EmptyMaskError, RotationFitError, StartNotLinkedError, TooFewTrackedPointsError
 from tasks.extract.action import Bounds, trim_clip
 from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
@@ -544,6 +544,10 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                     # nothing changed since last_good: the gap's frames are fitted again, now also by the hand
                     carrying, t = True, last_good + 1
                     continue
+                if last_good == 0:
+                    raise StartNotLinkedError(
+                        f"clip {clip.clip_id}: frames 1-{t} after its start frame at {clip.timestamps[0]:.2f} s (the "
+                        f"last of its frames in sight tried): none fits to it, {t} frames, more than {p.max_gap_frames}")
                 raise TooFewTrackedPointsError(
                     f"clip {clip.clip_id}: frames {last_good + 1}-{t}: too few object points for a rigid fit over "
                     f"{t - last_good} frames, more than {p.max_gap_frames}")
@@ -575,24 +579,38 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                     timings["track"])
 
 
-def from_first_sight(clip: ClipInput, backends: Backends) -> ClipInput:
-    """The clip from the first frame whose own object mask (oracle) shows at least `min_mask_pixels`: an object
-    that comes out from behind another or into view after the window opens starts its trajectory there, within
-    the first `max_first_sight_fraction` of the window (later, the clip is left to fail on its empty start mask)."""
+def sight_starts(clip: ClipInput, backends: Backends) -> list[int]:
+    """The frames a clip may start at: with per-frame object masks (oracle), those where its own mask shows at
+    least `min_mask_pixels`, within the first `max_first_sight_fraction` of the window (an object that comes out from
+    behind another or into view after the window opens starts its trajectory there); otherwise, or when it shows
+    in none of them (the clip is left to fail on its empty start mask), the window's first frame."""
     masks = _per_frame_masks(clip, backends)
     if masks is None:
-        return clip
+        return [0]
     p = backends.config.pipeline
     seen = np.nonzero(masks.sum(axis=(1, 2)) >= p.min_mask_pixels)[0]
-    if not len(seen) or seen[0] == 0 or seen[0] > p.max_first_sight_fraction * (clip.num_frames - 1):
-        return clip
-    return trim_clip(clip, Bounds(float(clip.timestamps[seen[0]]), float(clip.timestamps[-1])))
+    seen = seen[seen <= p.max_first_sight_fraction * (clip.num_frames - 1)]
+    return [int(k) for k in seen] or [0]
 
 
 def extract(clip: ClipInput, backends: Backends) -> Extraction:
-    """Stages 2-4 for one clip; raises an ExtractionError subclass when the clip cannot be extracted."""
+    """Stages 2-4 for one clip; raises an ExtractionError subclass when the clip cannot be extracted.
+
+    The clip starts at its first sight of the object (`sight_starts`); where no later frame can be fitted to that
+    start (the sliver in sight there is too little to follow: `StartNotLinkedError`), at the next frame in sight."""
+    starts = sight_starts(clip, backends)
+    for start in starts[:-1]:
+        with suppress(StartNotLinkedError):  # the next frame in sight
+            return _extract_from(_from_frame(clip, start), backends)
+    return _extract_from(_from_frame(clip, starts[-1]), backends)
+
+
+def _from_frame(clip: ClipInput, start: int) -> ClipInput:
+    return clip if start == 0 else trim_clip(clip, Bounds(float(clip.timestamps[start]), float(clip.timestamps[-1])))
+
+
+def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
     p = backends.config.pipeline
-    clip = from_first_sight(clip, backends)
     timings: dict[str, float] = {}
     with _timed(timings, "depth"):
         depth = backends.depth.estimate(clip)
