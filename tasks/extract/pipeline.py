@@ -546,8 +546,9 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                     continue
                 if last_good == 0:
                     raise StartNotLinkedError(
-                        f"clip {clip.clip_id}: frames 1-{t} after its start frame at {clip.timestamps[0]:.2f} s (the "
-                        f"last of its frames in sight tried): none fits to it, {t} frames, more than {p.max_gap_frames}")
+                        f"clip {clip.clip_id}: frames 1-{t} after its start frame at {clip.timestamps[0]:.2f} s "
+                        f"(the last of its frames in sight tried): none fits to it, {t} frames, more than "
+                        f"{p.max_gap_frames}")
                 raise TooFewTrackedPointsError(
                     f"clip {clip.clip_id}: frames {last_good + 1}-{t}: too few object points for a rigid fit over "
                     f"{t - last_good} frames, more than {p.max_gap_frames}")
