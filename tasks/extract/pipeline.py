@@ -491,8 +491,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     frame's (`surface_bridge`). The frames still without a fit are interpolated (position linear, rotation slerp) and
     a trailing gap holds the last pose. A gap longer than `max_gap_frames` is fitted again with one more fallback:
     where the hand hides most of the object, the hand that carries it; the clip fails only when that gap stays too
-    long. The material point convention is unchanged: position(t)
-    is the start surface centroid moved by M(t)."""
+    long. The material point convention is unchanged: position(t) is the start surface centroid moved by M(t)."""
     p, tracker, num_frames = backends.config.pipeline, backends.tracker, clip.num_frames
     predicted = isinstance(masks, _PredictedMasks)
     grown = None if predicted else np.asarray(masks, dtype=bool) if p.mask_slack_px == 0 else np.stack(
