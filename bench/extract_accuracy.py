@@ -45,6 +45,7 @@ from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.action import NarrationBoundsParams  # noqa: E402
 from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
+from tasks.extract.photometric import PhotometricParams  # noqa: E402
 from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams  # noqa: E402
 from tasks.extract.track import KLTParams  # noqa: E402
 from tasks.ingest import unit as ingest_unit  # noqa: E402
@@ -67,6 +68,12 @@ CONFIGS = {
     "icp-every-frame": ExtractConfig(camera_motion="colored-icp", colored_icp=ColoredICPParams(icp_below_inliers=0)),
     # stage 4's tracked fit refined on the object's own surface (tasks/extract/surface.py)
     "surface": ExtractConfig(camera_motion="colored-icp", surface_icp=SurfaceICPParams(enabled=True)),
+    # stage 4's tracked fit refined by photometric alignment of the object's own pixels (tasks/extract/photometric.py)
+    "photometric": ExtractConfig(camera_motion="colored-icp", photometric=PhotometricParams(enabled=True)),
+    "motion-photometric": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                                        photometric=PhotometricParams(enabled=True)),
+    "photometric-flat": ExtractConfig(camera_motion="colored-icp",
+                                      photometric=PhotometricParams(enabled=True, shading=False)),
     "motion-surface": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                     surface_icp=SurfaceICPParams(enabled=True)),
     # `auto` before stage 4 bridged lost tracks by the object's surface and clips started at the object's first sight

@@ -18,6 +18,7 @@ from tasks.extract.cotracker import CoTrackerParams
 from tasks.extract.depth import SensorDepth
 from tasks.extract.depth_anything import DepthAnythingParams
 from tasks.extract.grounded_sam import GroundedSamParams
+from tasks.extract.photometric import PhotometricParams
 from tasks.extract.segment import MotionSegmenter, MotionSegmenterParams, OracleSegmenter
 from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams
 from tasks.extract.track import KLTParams, KLTTracker, Tracks
@@ -95,6 +96,7 @@ class ExtractConfig:
     colored_icp: ColoredICPParams = field(default_factory=ColoredICPParams)
     surface_icp: SurfaceICPParams = field(default_factory=SurfaceICPParams)  # stage 4's refinement on the object
     surface_bridge: SurfaceBridgeParams = field(default_factory=SurfaceBridgeParams)  # stage 4 where tracks are lost
+    photometric: PhotometricParams = field(default_factory=PhotometricParams)  # stage 4 refined by the object's pixels
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
     depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
     grounded_sam: GroundedSamParams = field(default_factory=GroundedSamParams)

@@ -20,6 +20,7 @@ from tasks.errors import EmptyMaskError, RotationFitError, StartNotLinkedError, 
 from tasks.extract.action import Bounds, trim_clip
 from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
+from tasks.extract.photometric import PhotometricRefiner
 from tasks.extract.rotate import robust_kabsch
 from tasks.extract.segment import disk
 from tasks.extract.surface import (Surface, SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface, hand_surface,
@@ -516,6 +517,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     anchor = 0
     refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
                              backends.config.surface_icp) if backends.config.surface_icp.enabled else None
+    photometric = PhotometricRefiner(clip, depth, masks[0], start_from_camera,
+                                     backends.config.photometric) if backends.config.photometric.enabled else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
     seeded_count = len(object_uv)
     last_good = 0
@@ -559,6 +562,10 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                 masks.set(t, motion[t])
             motion[t] = refiner.refine(t, masks[t], motion[t], transform_points(motion[base], result.seed_inliers),
                                        result.current_inliers)
+        if photometric is not None:
+            if predicted:
+                masks.set(t, motion[t])
+            motion[t] = photometric.refine(t, masks[t], motion[t])
         tracked[t] = int(result.inliers.sum())
         fitted[t] = True
         last_good = t
