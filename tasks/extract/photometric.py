@@ -36,7 +36,7 @@ from tasks.geometry import rigid, rotation_angle_deg, rotation_from_axis_angle, 
 class PhotometricParams:
     """What each is for and how its default was chosen: docs/extraction.md (`photometric`)."""
 
-    enabled: bool = False
+    enabled: bool = False  # better on most clips of two fresh corpora, worse on flat-colour cylinders: docs
     blur_px: tuple[float, ...] = (2.0, 1.0, 0.0)  # Gaussian sigma of each pass, coarse to fine: the fit starts a pixel off
     iterations: int = 10  # Gauss-Newton steps per pass at most
     mask_erosion_px: int = 1  # silhouette pixels blend the object with what is behind it
