@@ -283,7 +283,7 @@ def test_trim_to_motion_with_given_flow_magnitude_and_minimum_duration():
     assert (t_start, t_end) == pytest.approx((9 / FPS, 21 / FPS))  # the 3-step smoothing widens by one step
     spike = np.zeros(40)
     spike[30] = 9.0
-    t_start, t_end, _ = trim_to_motion(times, spike, params)
+    t_start, t_end, _ = trim_to_motion(times, spike, params, t_narration=30 / FPS)
     assert t_end - t_start == pytest.approx(0.5) and t_start <= 30 / FPS and t_end >= 31 / FPS
     magnitude = np.zeros((40, 8, 8))
     magnitude[10:20, 2:4, 2:4] = 5.0
@@ -371,6 +371,23 @@ def test_trim_to_motion_bridges_the_rest_the_narration_time_falls_in():
     energy[37:45] = 3.0  # 4 steps (0.27 s) of rest between them, after the narration time
     t_start, t_end, _ = trim_to_motion(times, energy, NarrationBoundsParams(padding_s=0.0))
     assert (t_start, t_end) == pytest.approx((times[23], times[46]))
+
+
+def test_trim_to_motion_keeps_the_narrated_part_when_no_motion_is_near_the_narration_time():
+    """A cup turned in place moves no centroid: the only motion the energy sees ends a second before the narration
+    time and belongs to another action, so the narrated part of the window is kept, not that motion."""
+    times = np.arange(61) / 15.0
+    energy = np.full(60, 0.05)
+    energy[5:15] = 3.0  # ends at step 15 (1.0 s), the narration at 2.0 s
+    params = NarrationBoundsParams(padding_s=0.0)
+    t_start, t_end, detail = trim_to_motion(times, energy, params, t_narration=2.0)
+    assert (t_start, t_end) == pytest.approx((times[0], times[60])) and "narrated part kept" in detail
+    # within a pause of the narration time the motion is still taken as the narrated one
+    t_start, t_end, _ = trim_to_motion(times, energy, params, t_narration=float(times[15]) + 0.4)
+    assert (t_start, t_end) == pytest.approx((times[4], times[16]), abs=0.07)
+    # and halfway to a neighbouring narration still bounds the kept part
+    t_start, t_end, _ = trim_to_motion(times, energy, params, t_narration=2.0, neighbours=(None, 3.0))
+    assert t_start == times[0] and t_end <= 2.5
 
 
 def test_narration_time_of_clipped_windows():

@@ -252,7 +252,8 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
     window. Without a clear peak the whole window is kept.
 
     Around the narration time: the run of active steps that holds it, or, when it falls in a rest, the runs on both
-    sides of that rest (the narrated action's own pause: a lift holds the object up, a tilt holds it tilted); then
+    sides of that rest (the narrated action's own pause: a lift holds the object up, a tilt holds it tilted), or
+    the nearest run when all lie on one side of it within `max_pause_s` (else the narrated part is kept whole); then
     outwards over every rest shorter than `max_pause_s` (a manipulation pauses and resumes: grasp, carry, place),
     stopping at a longer one: the hand moving on to a neighbouring action. `max_pause_s` inf: from the first to the
     last active step of the window (the rule before issue 18, which took in a neighbour's motion).
@@ -284,8 +285,12 @@ def trim_to_motion(timestamps: np.ndarray, energy: np.ndarray,
             a = b = holding[0]
         elif before and after:
             a, b = before[-1], after[0]
-        else:  # the narration time lies outside every motion: the nearest one
+        else:  # the narration time lies outside every motion: the nearest one, if within a pause of it
             a = b = (before[-1] if before else after[0])
+            if max(begin[a] - t_n, t_n - end[a]) > params.max_pause_s:
+                # what moves around the narration time the energy does not see (a cup turned in place moves no
+                # centroid): the motion a rest away belongs to another action, and the narrated part is kept
+                return first, last, f"no motion within {params.max_pause_s} s of the narration time: narrated part kept"
         while b + 1 < len(runs) and begin[b + 1] - end[b] < params.max_pause_s:
             b += 1
         while a > 0 and begin[a] - end[a - 1] < params.max_pause_s:

@@ -13,8 +13,8 @@ with X_i the start pixel u_i lifted by its depth, n_i its surface normal, C_t fr
 coordinates, pi the projection and R the object's rotation. (e, b) are frame t's gain and offset against the start
 frame (exposure), and k the light: a Lambertian surface lit from a direction fixed in the room (fixed in start-camera
 coordinates) shows albedo x (ambient + n . light), so a face turned towards the light brightens by
-(1 + k . R n) / (1 + k . n). All five are linear in the residual and solved in closed form at each step, the pose by
-Gauss-Newton. A pixel counts at frame t where it lands on frame t's object mask and frame t's
+(1 + k . R n) / (1 + k . n), R taken at the tracked fit's turn: the light is a nuisance, not evidence of the
+turn. All five are linear in the residual and solved in closed form at each step, the pose by Gauss-Newton. A pixel counts at frame t where it lands on frame t's object mask and frame t's
 depth there is its own (the object's far side turned towards the camera, the hand in front, hide the others).
 Textureless directions (a flat-colour face sliding along itself, a cylinder rolling) leave the normal equations
 flat: as in `surface.constrained_point_to_plane`, a step is taken only along the directions the pixels pin down.
@@ -51,6 +51,7 @@ class PhotometricParams:
     min_constraint: float = 0.02
     max_correction_deg: float = 20.0  # a larger change than this of the tracked fit is a slide, not a refinement
     max_correction_m: float = 0.02
+    min_kept_in_sight: float = 0.8  # share of the compared pixels still in sight at the refined motion: else a slide
 
 
 @dataclass(frozen=True)
@@ -119,33 +120,44 @@ class PhotometricRefiner:
         if len(self.template.points) < p.min_points or self.radius <= 0:
             return motion
         grey = _grey(self.clip.frames[t])
-        frames = [_FrameImage(_blurred(grey, s), self.depth[t], np.asarray(mask, dtype=bool),
+        mask = np.asarray(mask, dtype=bool)
+        frames = [_FrameImage(_blurred(grey, s), self.depth[t], mask,
                               self.start_from_camera[t], self.clip.intrinsics, p) for s in p.blur_px]
-        before = self._cost(frames[-1], -1, motion)
+        # the pixels compared are those in sight at the tracked fit, for every step: re-chosen at each, the
+        # alignment could lower its cost by turning the hard pixels off the silhouette (a thin carrot's rim)
+        points, shading_turn = self.template.points, motion[:3, :3]
+        index = frames[-1].in_sight(points, motion)
+        before = self._cost(frames[-1], -1, motion, shading_turn, index)
         if before is None:
             return motion
         refined = motion
         for level, frame in enumerate(frames):
-            refined = self._gauss_newton(frame, level, refined)
-        after = self._cost(frames[-1], -1, refined)
+            refined = self._gauss_newton(frame, level, refined, shading_turn, index)
+        after = self._cost(frames[-1], -1, refined, shading_turn, index)
         turn = rotation_angle_deg(refined[:3, :3] @ motion[:3, :3].T)
         shift = np.linalg.norm(transform_points(refined, self.centre[None]) - transform_points(motion, self.centre[None]))
-        if after is None or after > before or turn > p.max_correction_deg or shift > p.max_correction_m:
+        kept = np.isin(index, frames[-1].in_sight(points, refined)).mean()
+        if (after is None or after > before or turn > p.max_correction_deg or shift > p.max_correction_m
+                or kept < p.min_kept_in_sight):
             refined = motion
         self._remember_light(frames[-1], -1, refined)
         return refined
 
-    def _residuals(self, frame: _FrameImage, level: int, motion: np.ndarray):
-        """(residuals, what `_gauss_newton` needs) of the start pixels in sight at frame t under `motion`, with the
+    def _residuals(self, frame: _FrameImage, level: int, motion: np.ndarray, shading_turn: np.ndarray,
+                   index: np.ndarray):
+        """(residuals, what `_gauss_newton` needs) of the start pixels `index` under `motion`, with the
         appearance terms solved for them: frame t's (e, b), and the light k, one for the clip (the room's light
         does not move), from this frame's pixels and those of the frames refined before it. One frame alone
-        does not part them: a box shows three faces, three brightness ratios for five unknowns."""
-        seen = frame.sample(self.template.points, motion)
+        does not part them: a box shows three faces, three brightness ratios for five unknowns. The shading is
+        predicted at the turn `shading_turn` (the tracked fit's), not at the motion being refined: the light is a
+        nuisance here, and a flat-colour cylinder whose roll shows only as shading would otherwise be rolled to
+        explain a brightness the light estimate gets wrong."""
+        seen = frame.sample(self.template.points, motion, index)
         if seen is None:
             return None
         moved, camera, grey, gradient, index = seen
         template, normals = self.template.grey[level][index], self.template.normals[index]
-        turned = normals @ motion[:3, :3].T
+        turned = normals @ shading_turn.T
         # r = grey (1 + e + k.n) + b - template (1 + k.R n) = lit @ k + exposure @ (e, b) + grey - template
         lit = grey[:, None] * normals - template[:, None] * turned
         exposure = np.column_stack([grey, np.ones(len(grey))])
@@ -157,39 +169,41 @@ class PhotometricRefiner:
             light = np.linalg.solve(self._light_normal + normal + prior * np.eye(3), self._light_rhs + rhs)
         gain_offset, *_ = np.linalg.lstsq(exposure, target - lit @ light, rcond=None)
         residual = lit @ light + exposure @ gain_offset - target
-        return residual, (moved, camera, gradient, template, turned, light, lit, exposure, target,
-                          1.0 + gain_offset[0] + normals @ light)
+        return residual, (moved, camera, gradient, lit, exposure, target, 1.0 + gain_offset[0] + normals @ light)
 
     def _remember_light(self, frame: _FrameImage, level: int, motion: np.ndarray) -> None:
         """Adds frame t's pixels at its refined motion to the evidence for the clip's light."""
-        result = self._residuals(frame, level, motion)
+        result = self._residuals(frame, level, motion, motion[:3, :3], frame.in_sight(self.template.points, motion))
         if result is not None and self.params.shading:
             _, (*_, lit, exposure, target, _) = result
             normal, rhs = _reduced_light_equations(lit, exposure, target)
             self._light_normal, self._light_rhs = self._light_normal + normal, self._light_rhs + rhs
 
-    def _cost(self, frame: _FrameImage, level: int, motion: np.ndarray) -> float | None:
-        """Mean robust (Huber) photometric cost of the pixels in sight under `motion`, or None when too few are."""
-        result = self._residuals(frame, level, motion)
+    def _cost(self, frame: _FrameImage, level: int, motion: np.ndarray, shading_turn: np.ndarray,
+              index: np.ndarray) -> float | None:
+        """Mean robust (Huber) photometric cost of the start pixels `index` under `motion`, or None when too few
+        land in the image."""
+        result = self._residuals(frame, level, motion, shading_turn, index)
         if result is None:
             return None
         residual, h = np.abs(result[0]), self.params.huber_grey
         return float(np.where(residual <= h, 0.5 * residual ** 2, h * (residual - 0.5 * h)).mean())
 
-    def _gauss_newton(self, frame: _FrameImage, level: int, motion: np.ndarray) -> np.ndarray:
+    def _gauss_newton(self, frame: _FrameImage, level: int, motion: np.ndarray, shading_turn: np.ndarray,
+                      index: np.ndarray) -> np.ndarray:
         """Gauss-Newton steps of the robust photometric cost, each along the directions the pixels constrain.
 
-        A step is a twist about the moved object centre c, Y -> Y + w x (Y - c) + v for the moved point Y = M X
-        (its normal m = R n -> m + w x m), so with s_i = 1 + e + k . n_i the grey level's factor,
-        dr_i / d(radius w, v) = [((Y_i - c) x d_i - I_0 (m_i x k)) / radius, d_i],
+        A step is a twist about the moved object centre c, Y -> Y + w x (Y - c) + v for the moved point Y = M X,
+        so with s_i = 1 + e + k . n_i the grey level's factor (the shading is held at `shading_turn`),
+        dr_i / d(radius w, v) = [(Y_i - c) x d_i / radius, d_i],
         d_i = s_i R_t^T dpi/dP^T g_i, with g_i frame t's grey-level gradient, P = C_t^-1 Y the point in frame t's
         camera and R_t the rotation of C_t^-1."""
         p, k = self.params, self.clip.intrinsics
         for _ in range(p.iterations):
-            result = self._residuals(frame, level, motion)
+            result = self._residuals(frame, level, motion, shading_turn, index)
             if result is None:
                 return motion
-            residual, (moved, camera, gradient, template, turned, light, *_, factor) = result
+            residual, (moved, camera, gradient, *_, factor) = result
             weight = _huber_weight(residual, p.huber_grey)
             x, y, z = camera[:, 0], camera[:, 1], camera[:, 2]
             # d pixel / d camera point (2 x 3 per point), then through frame t's camera rotation
@@ -197,8 +211,7 @@ class PhotometricRefiner:
             dv = np.stack([np.zeros_like(z), k.fy / z, -k.fy * y / z ** 2], axis=1)
             d_start = (factor[:, None] * (gradient[:, :1] * du + gradient[:, 1:] * dv)) @ frame.camera_rotation
             c = transform_points(motion, self.centre[None])[0]
-            d_turn = np.cross(moved - c, d_start) - template[:, None] * np.cross(turned, light)
-            jacobian = np.concatenate([d_turn / self.radius, d_start], axis=1)
+            jacobian = np.concatenate([np.cross(moved - c, d_start) / self.radius, d_start], axis=1)
             weighted = jacobian * weight[:, None]
             values, vectors = np.linalg.eigh(weighted.T @ jacobian)
             if values[-1] <= 0:
@@ -238,9 +251,7 @@ class _FrameImage:
         self.camera_from_start = np.linalg.inv(start_from_camera)
         self.camera_rotation = self.camera_from_start[:3, :3]
 
-    def sample(self, points: np.ndarray, motion: np.ndarray):
-        """(moved points, their frame-t camera points, grey levels, gradients, their indices into `points`) of the
-        start pixels moved by `motion` that are in sight at frame t, or None when fewer than `min_points` are."""
+    def _projected(self, points: np.ndarray, motion: np.ndarray):
         moved = transform_points(motion, points)
         camera = transform_points(self.camera_from_start, moved)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -248,17 +259,28 @@ class _FrameImage:
         height, width = self.grey.shape
         inside = (camera[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= width - 1) & \
                  (uv[:, 1] <= height - 1)
+        return moved, camera, uv, inside
+
+    def in_sight(self, points: np.ndarray, motion: np.ndarray) -> np.ndarray:
+        """Indices of the start pixels that, moved by `motion`, land on frame t's object mask with frame t's depth
+        their own."""
+        _, camera, uv, inside = self._projected(points, motion)
         index = np.nonzero(inside)[0]
         iu, iv = np.round(uv[index, 0]).astype(int), np.round(uv[index, 1]).astype(int)
         seen_depth = sample_depth(self.depth, uv[index])
         with np.errstate(invalid="ignore"):
-            in_sight = self.mask[iv, iu] & (np.abs(seen_depth - camera[index, 2])
-                                            <= self.params.occlusion_m + 0.02 * camera[index, 2])
-        index = index[in_sight]
-        if len(index) < self.params.min_points:
+            seen = self.mask[iv, iu] & (np.abs(seen_depth - camera[index, 2])
+                                        <= self.params.occlusion_m + 0.02 * camera[index, 2])
+        return index[seen]
+
+    def sample(self, points: np.ndarray, motion: np.ndarray, index: np.ndarray):
+        """(moved points, their frame-t camera points, grey levels, gradients, their indices) of the start pixels
+        `index` moved by `motion` that land in the image, or None when fewer than `min_points` do."""
+        moved, camera, uv, inside = self._projected(points[index], motion)
+        if inside.sum() < self.params.min_points:
             return None
-        map_u = uv[index, 0].astype(np.float32).reshape(-1, 1)
-        map_v = uv[index, 1].astype(np.float32).reshape(-1, 1)
+        map_u = uv[inside, 0].astype(np.float32).reshape(-1, 1)
+        map_v = uv[inside, 1].astype(np.float32).reshape(-1, 1)
         grey = cv2.remap(self.grey, map_u, map_v, cv2.INTER_LINEAR).ravel().astype(np.float64)
         gradient = cv2.remap(self.gradient, map_u, map_v, cv2.INTER_LINEAR).reshape(-1, 2).astype(np.float64)
-        return moved[index], camera[index], grey, gradient, index
+        return moved[inside], camera[inside], grey, gradient, index[inside]
