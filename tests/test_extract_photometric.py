@@ -63,3 +63,19 @@ def test_the_light_is_parted_from_exposure_over_frames():
             assert np.linalg.matrix_rank(normal, tol=1e-6 * np.abs(normal).max()) < 3
         normal_sum, rhs_sum = normal_sum + normal, rhs_sum + rhs
     assert np.allclose(np.linalg.solve(normal_sum, rhs_sum), light, atol=1e-6)
+
+
+def test_a_frame_refined_again_replaces_its_evidence_for_the_light():
+    """Across a gap the hand carries, the chained fit fits frames again: each frame counts once in the light."""
+    from tasks.extract.photometric import PhotometricRefiner
+
+    toy = make_clip(num_frames=8, size=(120, 160), seed=1, object_rotation_deg=30.0)
+    clip = toy.clip
+    cameras = np.linalg.inv(clip.world_from_camera[0]) @ clip.world_from_camera
+    refiner = PhotometricRefiner(clip, clip.depth, clip.masks[0], cameras, PhotometricParams(enabled=True))
+    motion = np.eye(4)
+    refiner.refine(3, clip.masks[3], motion)
+    once = refiner._light_normal.copy()
+    refiner.refine(3, clip.masks[3], motion)
+    assert np.abs(once).max() > 0 and np.allclose(refiner._light_normal, once)
+    assert list(refiner._light_by_frame) == [3]

@@ -14,8 +14,9 @@ coordinates, pi the projection and R the object's rotation. (e, b) are frame t's
 frame (exposure), and k the light: a Lambertian surface lit from a direction fixed in the room (fixed in start-camera
 coordinates) shows albedo x (ambient + n . light), so a face turned towards the light brightens by
 (1 + k . R n) / (1 + k . n), R taken at the tracked fit's turn: the light is a nuisance, not evidence of the
-turn. All five are linear in the residual and solved in closed form at each step, the pose by Gauss-Newton. A pixel counts at frame t where it lands on frame t's object mask and frame t's
-depth there is its own (the object's far side turned towards the camera, the hand in front, hide the others).
+turn. All five are linear in the residual and solved in closed form at each step, the pose by Gauss-Newton. The
+pixels compared at frame t are those in sight at the tracked fit: landing on frame t's object mask with frame t's
+depth their own (the object's far side turned towards the camera, the hand in front, hide the others).
 Textureless directions (a flat-colour face sliding along itself, a cylinder rolling) leave the normal equations
 flat: as in `surface.constrained_point_to_plane`, a step is taken only along the directions the pixels pin down.
 """
@@ -29,7 +30,8 @@ import numpy as np
 from tasks.camera.pinhole import backproject, project, sample_depth
 from tasks.extract.clip import ClipInput
 from tasks.extract.segment import disk
-from tasks.geometry import rigid, rotation_angle_deg, rotation_from_axis_angle, transform_points
+from tasks.extract.surface import constrained_step
+from tasks.geometry import rotation_angle_deg, transform_points
 
 
 @dataclass(frozen=True)
@@ -37,7 +39,7 @@ class PhotometricParams:
     """What each is for and how its default was chosen: docs/extraction.md (`photometric`)."""
 
     enabled: bool = False  # better on most clips of two fresh corpora, worse on flat-colour cylinders: docs
-    blur_px: tuple[float, ...] = (2.0, 1.0, 0.0)  # Gaussian sigma of each pass, coarse to fine: the fit starts a pixel off
+    blur_px: tuple[float, ...] = (2.0, 1.0, 0.0)  # Gaussian sigma per pass, coarse to fine: the fit starts a pixel off
     iterations: int = 10  # Gauss-Newton steps per pass at most
     mask_erosion_px: int = 1  # silhouette pixels blend the object with what is behind it
     max_points: int = 4000  # object pixels used at most (a grid over the mask)
@@ -109,8 +111,10 @@ class PhotometricRefiner:
         self.centre = points.mean(axis=0) if len(points) else np.zeros(3)
         # the object's radius: turns scaled by it compare with shifts in the degeneracy test
         self.radius = float(np.sqrt(((points - self.centre) ** 2).sum(axis=1).mean())) if len(points) else 0.0
-        # the normal equations of the clip's light over the frames refined so far, frames' (e, b) eliminated
+        # the normal equations of the clip's light over the frames refined so far, frames' (e, b) eliminated: their
+        # sum, and each frame's own (a frame fitted again, as across a gap the hand carries, replaces its own)
         self._light_normal, self._light_rhs = np.zeros((3, 3)), np.zeros(3)
+        self._light_by_frame: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def refine(self, t: int, mask: np.ndarray, motion: np.ndarray) -> np.ndarray:
         """Frame t's object motion (start-camera coordinates, start pixels -> frame t) refined from `motion`, or
@@ -119,6 +123,9 @@ class PhotometricRefiner:
         p = self.params
         if len(self.template.points) < p.min_points or self.radius <= 0:
             return motion
+        if t in self._light_by_frame:  # fitted again: its earlier evidence for the light is replaced
+            old_normal, old_rhs = self._light_by_frame.pop(t)
+            self._light_normal, self._light_rhs = self._light_normal - old_normal, self._light_rhs - old_rhs
         grey = _grey(self.clip.frames[t])
         mask = np.asarray(mask, dtype=bool)
         frames = [_FrameImage(_blurred(grey, s), self.depth[t], mask,
@@ -135,12 +142,13 @@ class PhotometricRefiner:
             refined = self._gauss_newton(frame, level, refined, shading_turn, index)
         after = self._cost(frames[-1], -1, refined, shading_turn, index)
         turn = rotation_angle_deg(refined[:3, :3] @ motion[:3, :3].T)
-        shift = np.linalg.norm(transform_points(refined, self.centre[None]) - transform_points(motion, self.centre[None]))
+        centre = self.centre[None]
+        shift = np.linalg.norm(transform_points(refined, centre) - transform_points(motion, centre))
         kept = np.isin(index, frames[-1].in_sight(points, refined)).mean()
         if (after is None or after > before or turn > p.max_correction_deg or shift > p.max_correction_m
                 or kept < p.min_kept_in_sight):
             refined = motion
-        self._remember_light(frames[-1], -1, refined)
+        self._remember_light(t, frames[-1], refined)
         return refined
 
     def _residuals(self, frame: _FrameImage, level: int, motion: np.ndarray, shading_turn: np.ndarray,
@@ -171,12 +179,15 @@ class PhotometricRefiner:
         residual = lit @ light + exposure @ gain_offset - target
         return residual, (moved, camera, gradient, lit, exposure, target, 1.0 + gain_offset[0] + normals @ light)
 
-    def _remember_light(self, frame: _FrameImage, level: int, motion: np.ndarray) -> None:
-        """Adds frame t's pixels at its refined motion to the evidence for the clip's light."""
-        result = self._residuals(frame, level, motion, motion[:3, :3], frame.in_sight(self.template.points, motion))
-        if result is not None and self.params.shading:
+    def _remember_light(self, t: int, frame: _FrameImage, motion: np.ndarray) -> None:
+        """Frame t's pixels at its refined motion (finest pass) as its evidence for the clip's light."""
+        if not self.params.shading:
+            return
+        result = self._residuals(frame, -1, motion, motion[:3, :3], frame.in_sight(self.template.points, motion))
+        if result is not None:
             _, (*_, lit, exposure, target, _) = result
             normal, rhs = _reduced_light_equations(lit, exposure, target)
+            self._light_by_frame[t] = (normal, rhs)
             self._light_normal, self._light_rhs = self._light_normal + normal, self._light_rhs + rhs
 
     def _cost(self, frame: _FrameImage, level: int, motion: np.ndarray, shading_turn: np.ndarray,
@@ -213,16 +224,10 @@ class PhotometricRefiner:
             c = transform_points(motion, self.centre[None])[0]
             jacobian = np.concatenate([np.cross(moved - c, d_start) / self.radius, d_start], axis=1)
             weighted = jacobian * weight[:, None]
-            values, vectors = np.linalg.eigh(weighted.T @ jacobian)
-            if values[-1] <= 0:
-                return motion
-            kept = values >= p.min_constraint * values[-1]
-            step = -vectors[:, kept] @ ((vectors[:, kept].T @ (weighted.T @ residual)) / values[kept])
-            turn, shift = step[:3] / self.radius, step[3:]
-            angle = float(np.linalg.norm(turn))
-            rotation = rotation_from_axis_angle(turn, angle) if angle > 0 else np.eye(3)
-            motion = rigid(rotation, c - rotation @ c + shift) @ motion
-            if angle < 1e-5 and np.linalg.norm(shift) < 1e-6:
+            update, angle, shift = constrained_step(weighted.T @ jacobian, weighted.T @ residual, c, self.radius,
+                                                    p.min_constraint)
+            motion = update @ motion
+            if angle < 1e-5 and shift < 1e-6:
                 break
         return motion
 

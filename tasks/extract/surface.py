@@ -204,16 +204,28 @@ def constrained_point_to_plane(source: np.ndarray, target: np.ndarray, normals: 
             c = transform_points(transform, centre[None])[0]
             residual = ((x - target[nearest[paired]]) * n).sum(axis=1)
             jacobian = np.concatenate([np.cross(x - c, n) / radius, n], axis=1)
-            values, vectors = np.linalg.eigh(jacobian.T @ jacobian)
-            kept = values >= p.min_constraint * values[-1]
-            gradient = vectors[:, kept].T @ (jacobian.T @ residual)
-            step = -vectors[:, kept] @ (gradient / values[kept])
-            turn, shift = step[:3] / radius, step[3:]
-            angle = np.linalg.norm(turn)
-            rotation = rotation_from_axis_angle(turn, angle) if angle > 0 else np.eye(3)
-            update = np.eye(4)
-            update[:3, :3], update[:3, 3] = rotation, c - rotation @ c + shift
+            update, angle, shift = constrained_step(jacobian.T @ jacobian, jacobian.T @ residual, c, radius,
+                                                    p.min_constraint)
             transform = update @ transform
-            if angle < 1e-6 and np.linalg.norm(shift) < 1e-7:
+            if angle < 1e-6 and shift < 1e-7:
                 break
     return transform, fitness
+
+
+def constrained_step(normal: np.ndarray, gradient: np.ndarray, centre: np.ndarray, radius: float,
+                     min_constraint: float) -> tuple[np.ndarray, float, float]:
+    """(update, turn in radians, shift in metres): the Gauss-Newton step of the normal equations `normal` (6 x 6)
+    and `gradient` (J^T r) in the twist (radius w, v) about `centre`, taken only along the eigenvectors whose
+    eigenvalue is at least `min_constraint` of the largest: -sum_k (v_k . g / lambda_k) v_k. The update moves a
+    point x to R (x - c) + c + v with R the turn w; the identity where the equations are empty."""
+    values, vectors = np.linalg.eigh(normal)
+    if values[-1] <= 0:
+        return np.eye(4), 0.0, 0.0
+    kept = values >= min_constraint * values[-1]
+    step = -vectors[:, kept] @ ((vectors[:, kept].T @ gradient) / values[kept])
+    turn, shift = step[:3] / radius, step[3:]
+    angle = float(np.linalg.norm(turn))
+    rotation = rotation_from_axis_angle(turn, angle) if angle > 0 else np.eye(3)
+    update = np.eye(4)
+    update[:3, :3], update[:3, 3] = rotation, centre - rotation @ centre + shift
+    return update, angle, float(np.linalg.norm(shift))
