@@ -79,3 +79,16 @@ def test_a_frame_refined_again_replaces_its_evidence_for_the_light():
     refiner.refine(3, clip.masks[3], motion)
     assert np.abs(once).max() > 0 and np.allclose(refiner._light_normal, once)
     assert list(refiner._light_by_frame) == [3]
+
+
+def test_the_settings_come_from_plain_data_and_bad_values_name_their_field():
+    from tasks.errors import BackendError
+    from tasks.extract.config_io import extract_config
+
+    config = extract_config({"photometric": {"enabled": True, "blur_px": [1.0, 0.0], "min_constraint": 0.1}})
+    assert config.photometric == PhotometricParams(enabled=True, blur_px=(1.0, 0.0), min_constraint=0.1)
+    assert config.fingerprint() != extract_config({}).fingerprint() == ExtractConfig().fingerprint()
+    with pytest.raises(BackendError, match=r"photometric\.enabled: expected true or false"):
+        extract_config({"photometric": {"enabled": "yes"}})
+    with pytest.raises(BackendError, match=r"photometric: unknown setting\(s\) blur"):
+        extract_config({"photometric": {"blur": 1.0}})
