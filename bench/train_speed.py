@@ -1,7 +1,9 @@
 """pi0 training speed per preset on this machine: steps/s and samples/s of a full optimizer step, peak resident
 memory, the share of a step spent in the frozen prefix (SigLIP + LM, no grad) vs the expert (forward + backward),
-and the speed-up of the cached-prefix path over the joint forward (both stacks over [prefix; suffix], pi0's
-reference training forward) measured in the same process. Each preset runs in its own process so that its peak
+the speed-up of the cached-prefix path over the joint forward (both stacks over [prefix; suffix], pi0's
+reference training forward), and the optimizer step when the prefix was run once per frame before training (the
+trainer's default with a frozen VLM: the batch carries the frames' keys and values), all measured in the same
+process. Each preset runs in its own process so that its peak
 memory is its own. Random inputs of the preset's shapes (two cameras, full prompts, H-step chunks).
 
 Usage: python bench/train_speed.py [--presets tiny,small] [--batch 8] [--steps 10]
@@ -65,6 +67,10 @@ def measure(preset_name: str, batch: int, steps: int) -> dict:
     kv, valid = model.prefix_cache(b["images"], b["image_mask"], b["tokens"], b["token_mask"])
     expert_s = timed(lambda: model.cached_velocity(kv, valid, b["state"], x_t, b["time"]).square().mean().backward())
     cached_s, joint_s = timed(step(False)), timed(step(True))
+    once = {k: v for k, v in b.items() if k not in ("images", "image_mask", "tokens", "token_mask")}
+    once.update(prefix_keys=torch.stack([k for k, _ in kv], 1), prefix_values=torch.stack([v for _, v in kv], 1),
+                prefix_valid=valid)
+    once_s = timed(lambda: (model.loss(once).backward(), optimizer.step(), optimizer.zero_grad(set_to_none=True)))
     return {
         "preset": preset_name, "batch": batch,
         "frozen_params_M": sum(p.numel() for p in model.vlm.parameters()) / 1e6,
@@ -73,6 +79,7 @@ def measure(preset_name: str, batch: int, steps: int) -> dict:
         "steps_per_s": 1 / cached_s, "samples_per_s": batch / cached_s,
         "prefix_share": prefix_s / (prefix_s + expert_s), "expert_share": expert_s / (prefix_s + expert_s),
         "joint_steps_per_s": 1 / joint_s, "cached_speedup": joint_s / cached_s,
+        "once_steps_per_s": 1 / once_s, "once_speedup": cached_s / once_s,
         "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "threads": torch.get_num_threads(),
     }
@@ -90,7 +97,8 @@ def main() -> int:
         return 0
     failed = 0
     print(f"{'preset':8} {'params frozen/trained (M)':>26} {'steps/s':>8} {'samples/s':>10} {'prefix %':>9} "
-          f"{'expert %':>9} {'joint steps/s':>14} {'cached speed-up':>16} {'peak RSS MB':>12}")
+          f"{'expert %':>9} {'joint steps/s':>14} {'cached speed-up':>16} {'prefix once: steps/s':>21} "
+          f"{'speed-up':>9} {'peak RSS MB':>12}")
     for name in args.presets.split(","):
         done = subprocess.run([sys.executable, __file__, "--child", name, "--batch", str(args.batch), "--steps",
                                str(args.steps)], capture_output=True, text=True)
@@ -101,7 +109,8 @@ def main() -> int:
         r = json.loads(done.stdout.strip().splitlines()[-1])
         print(f"{name:8} {r['frozen_params_M']:>12.2f} / {r['trained_params_M']:<11.2f} {r['steps_per_s']:>8.2f} "
               f"{r['samples_per_s']:>10.1f} {100 * r['prefix_share']:>8.1f}% {100 * r['expert_share']:>8.1f}% "
-              f"{r['joint_steps_per_s']:>14.2f} {r['cached_speedup']:>15.2f}x {r['peak_rss_MB']:>12.0f}")
+              f"{r['joint_steps_per_s']:>14.2f} {r['cached_speedup']:>15.2f}x {r['once_steps_per_s']:>21.2f} "
+              f"{r['once_speedup']:>8.2f}x {r['peak_rss_MB']:>12.0f}")
     print(f"batch {args.batch}, {args.steps} timed steps after one warm-up; torch threads as the machine sets them")
     return 1 if failed else 0
 

@@ -77,7 +77,8 @@ SMOKE = {
         [rf"^nymeria +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$", rf"^all +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$"]),
     "train_speed.py": (
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
-        [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +\d+$"]),
+        [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +{NUMBER} "
+         rf"+{NUMBER}x +\d+$"]),
 }
 EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "ingest_scaleout.py", "compare_mixtures.py",
             "vlm_grounding_probe.py"}

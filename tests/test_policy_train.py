@@ -100,6 +100,17 @@ def test_shift_changes_only_the_images(datasets):
     assert np.array_equal(shifted["images"], expected) and not np.array_equal(plain["images"], expected)
 
 
+def test_prefix_run_once_per_frame_trains_as_the_prefix_run_per_batch(datasets, tmp_path):
+    once = train(tiny_config(datasets, tmp_path / "once", save_every=0))
+    per_batch = train(tiny_config(datasets, tmp_path / "per_batch", save_every=0, prefix_once=False))
+    assert once.prefix_s is not None and per_batch.prefix_s is None
+    np.testing.assert_allclose(once.losses, per_batch.losses, rtol=1e-5)
+    assert once.losses[-1] < once.losses[0] - 0.05  # it trains: the comparison is not between two flat curves
+    # not once per frame where the prefix differs per sample: shifted images, or a vision tower that trains
+    assert train(tiny_config(datasets, tmp_path / "shift", steps=1, save_every=0, shift=2)).prefix_s is None
+    assert train(tiny_config(datasets, tmp_path / "vision", steps=1, save_every=0, train_vision=True)).prefix_s is None
+
+
 def test_checkpoint_round_trip(datasets, tmp_path):
     result = train(tiny_config(datasets, tmp_path / "run", steps=3, save_every=0))
     saved = result.checkpoints[-1]

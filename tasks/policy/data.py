@@ -15,6 +15,10 @@ noise and time): a policy post-trained on a few dozen demos otherwise fits the p
 Frames are decoded in one sequential pass per video file (random access into AV1 costs a seek per frame) at the
 policy's image size and held in memory as uint8: about 27 kB per camera frame at 96 px. Besides them only the mapped
 state and action columns are held; the reader keeps the metadata alone.
+
+With the VLM frozen and no augmentation, a frame's prefix (its images and prompt through the VLM) is the same at
+every step, so the trainer may run it once per frame (tasks/policy/train.py) and hand the dataset each source's
+`PrefixTable`: samples then carry the frame's per-layer keys/values instead of its images and tokens.
 """
 from __future__ import annotations
 
@@ -322,6 +326,51 @@ def load_source(source: Source, cfg: PolicyConfig, tokenizer) -> LoadedSource:
     )
 
 
+@dataclass
+class PrefixTable:
+    """One source's frames through the frozen prefix: keys and values (N, depth, kv_heads, L, head_dim) with RoPE
+    applied, as Pi0.prefix_cache returns them, and which of the L prefix tokens are real (N, L)."""
+
+    keys: np.ndarray
+    values: np.ndarray
+    valid: np.ndarray
+
+    @staticmethod
+    def bytes_per_frame(cfg: PolicyConfig) -> int:
+        length = cfg.num_cameras * cfg.vision.tokens_per_image + cfg.max_tokens
+        return 2 * cfg.lm.depth * cfg.lm.num_kv_heads * length * cfg.lm.head_dim * 4 + length
+
+
+def prefix_inputs(source: LoadedSource, frames, cfg: PolicyConfig, images: np.ndarray | None = None) -> dict:
+    """What the prefix reads of frame(s) `frames` (an index or an index array): model images (the frames' own unless
+    given), which camera slots are filled, the instruction's tokens and mask."""
+    images = source.images[frames] if images is None else images
+    filled = np.arange(cfg.num_cameras) < len(source.mapping.image_keys)
+    return {"images": to_model_images(images),
+            "image_mask": np.broadcast_to(filled, (*np.shape(frames), cfg.num_cameras)).copy(),
+            "tokens": source.task_tokens[frames], "token_mask": source.task_mask[frames]}
+
+
+def prefix_table(source: LoadedSource, cfg: PolicyConfig, run_prefix, device, batch: int = 64,
+                 advance=lambda frames: None) -> PrefixTable:
+    """Every frame of `source` through `run_prefix` (Pi0.prefix_cache), `batch` frames at a time."""
+    keys = values = valid = None
+    for first in range(0, len(source), batch):
+        inputs = prefix_inputs(source, np.arange(first, min(first + batch, len(source))), cfg)
+        with torch.no_grad():
+            kv, mask = run_prefix(*(torch.from_numpy(inputs[k]).to(device)
+                                    for k in ("images", "image_mask", "tokens", "token_mask")))
+        k = torch.stack([layer_k for layer_k, _ in kv], dim=1).float().cpu().numpy()
+        v = torch.stack([layer_v for _, layer_v in kv], dim=1).float().cpu().numpy()
+        if keys is None:
+            keys = np.empty((len(source), *k.shape[1:]), np.float32)
+            values, valid = np.empty_like(keys), np.empty((len(source), mask.shape[1]), bool)
+        rows = slice(first, first + len(k))
+        keys[rows], values[rows], valid[rows] = k, v, mask.cpu().numpy()
+        advance(len(k))
+    return PrefixTable(keys, values, valid)
+
+
 def action_chunk(actions: np.ndarray, index: int, episode_end: int, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Actions index .. index+H-1 of the frame's episode; past the episode's end the last action repeats and the
     step is marked padded (as LeRobot's delta_timestamps do)."""
@@ -352,7 +401,8 @@ def random_shift(images: np.ndarray, shift: int, rng: np.random.Generator) -> np
 class MixtureDataset(torch.utils.data.Dataset):
     """Sample n -> one training example; see the module docstring for how n decides everything."""
 
-    def __init__(self, sources: list[LoadedSource], cfg: PolicyConfig, seed: int, shift: int = 0):
+    def __init__(self, sources: list[LoadedSource], cfg: PolicyConfig, seed: int, shift: int = 0,
+                 prefixes: list[PrefixTable] | None = None):
         if not sources:
             raise EgolakeError("no training data: give at least one --data ROOT")
         weights = np.array([s.source.weight for s in sources], dtype=np.float64)
@@ -363,7 +413,9 @@ class MixtureDataset(torch.utils.data.Dataset):
             raise EgolakeError(f"sources without frames: {empty}")
         if shift < 0:
             raise EgolakeError(f"image shift must be >= 0 pixels, got {shift}")
-        self.sources, self.cfg, self.seed, self.shift = sources, cfg, seed, shift
+        if prefixes is not None and (shift or len(prefixes) != len(sources)):
+            raise EgolakeError("precomputed prefixes need one table per source and no image shift")
+        self.sources, self.cfg, self.seed, self.shift, self.prefixes = sources, cfg, seed, shift, prefixes
         self.probabilities = weights / weights.sum()
 
     def __len__(self) -> int:  # samples are drawn with replacement; the sampler decides how many
@@ -379,15 +431,16 @@ class MixtureDataset(torch.utils.data.Dataset):
         rng, s, i = self.draw(n)
         source = self.sources[s]
         actions, is_pad = action_chunk(source.action, i, int(source.episode_end[i]), self.cfg.chunk)
-        cameras = len(source.mapping.image_keys)
         noise = rng.standard_normal((self.cfg.chunk, self.cfg.action_dim)).astype(np.float32)
         time = np.float32(rng.beta(1.5, 1.0) * 0.999 + 0.001)
-        images = random_shift(source.images[i], self.shift, rng) if self.shift else source.images[i]
+        if self.prefixes is not None:
+            table = self.prefixes[s]
+            prefix = {"prefix_keys": table.keys[i], "prefix_values": table.values[i], "prefix_valid": table.valid[i]}
+        else:
+            images = random_shift(source.images[i], self.shift, rng) if self.shift else source.images[i]
+            prefix = prefix_inputs(source, i, self.cfg, images)
         return {
-            "images": to_model_images(images),
-            "image_mask": np.arange(self.cfg.num_cameras) < cameras,
-            "tokens": source.task_tokens[i],
-            "token_mask": source.task_mask[i],
+            **prefix,
             "state": pad(source.state[i], self.cfg.state_dim),
             "action": pad(actions, self.cfg.action_dim),
             "action_is_pad": is_pad,

@@ -216,12 +216,16 @@ class Pi0(nn.Module):
         actions = batch["action"] * weight
         x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
         target = noise - actions
-        prefix = (batch["images"], batch["image_mask"], batch["tokens"], batch["token_mask"])
-        if joint:
-            v = self.joint_velocity(*prefix, batch["state"], x_t, t)
+        if "prefix_keys" in batch:  # run once per frame before training (tasks/policy/train.py)
+            kv = list(zip(batch["prefix_keys"].unbind(1), batch["prefix_values"].unbind(1)))
+            v = self.cached_velocity(kv, batch["prefix_valid"], batch["state"], x_t, t)
         else:
-            kv, valid = self.prefix_cache(*prefix)
-            v = self.cached_velocity(kv, valid, batch["state"], x_t, t)
+            prefix = (batch["images"], batch["image_mask"], batch["tokens"], batch["token_mask"])
+            if joint:
+                v = self.joint_velocity(*prefix, batch["state"], x_t, t)
+            else:
+                kv, valid = self.prefix_cache(*prefix)
+                v = self.cached_velocity(kv, valid, batch["state"], x_t, t)
         per_sample = ((v.float() - target) ** 2 * weight).sum(dim=(1, 2)) / weight.sum(dim=(1, 2)).clamp(min=1)
         return per_sample.mean()
 

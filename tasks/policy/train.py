@@ -27,7 +27,8 @@ import torch.distributed as dist
 from egolake.errors import EgolakeError
 from tasks.policy import checkpoint as ckpt_io
 from tasks.policy.config import preset
-from tasks.policy.data import MixtureDataset, SampleOrder, load_source, manifest, mixture_sources, parse_source
+from tasks.policy.data import (MixtureDataset, PrefixTable, SampleOrder, load_source, manifest, mixture_sources,
+                               parse_source, prefix_table)
 from tasks.policy.model import Pi0, config_for_vlm, load_vlm
 from tasks.policy.tokenizer import make_tokenizer
 
@@ -57,13 +58,16 @@ class TrainConfig:
     chunk: int | None = None  # override the preset's action horizon
     train_vision: bool = False  # a new expert: also train the VLM's vision tower (tasks/policy/config.py)
     shift: int = 0  # image augmentation: random translation by up to this many pixels (tasks/policy/data.py)
+    # run the frozen prefix once per frame before the loop instead of once per sample (when it is the same at every
+    # step: the VLM frozen, no shift, and the tables within PREFIX_TABLE_BUDGET); the same losses up to rounding
+    prefix_once: bool = True
     resume: bool = False
     # a mixture manifest file (egolake merge): its sources, weights, mappings, episodes and stats are the data
     mixture: str | None = None
 
     def settings(self) -> dict:
         """What decides the run's losses, as JSON stores it (a resume must match them)."""
-        kept = {k: v for k, v in asdict(self).items() if k not in ("out", "resume", "workers", "device")}
+        kept = {k: v for k, v in asdict(self).items() if k not in ("out", "resume", "workers", "device", "prefix_once")}
         return json.loads(json.dumps(kept))
 
 
@@ -78,6 +82,9 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * warm * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
+PREFIX_TABLE_BUDGET = 6 * 2**30  # bytes; the small preset needs 123 kB a frame, the paper preset about 10 MB
+
+
 @dataclass
 class TrainResult:
     out: str
@@ -86,6 +93,7 @@ class TrainResult:
     checkpoints: list[ckpt_io.Checkpoint] = field(default_factory=list)
     samples_per_s: float = 0.0
     world_size: int = 1
+    prefix_s: float | None = None  # seconds to run every frame through the frozen prefix; None: it ran per batch
 
 
 def _distributed() -> tuple[int, int]:
@@ -167,9 +175,11 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
         ckpt_io.load_optimizer(previous, optimizer)
         start_step, history = saved.trainer_state["step"], saved.trainer_state["history"]
 
+    t_prefix = time.perf_counter()
+    prefixes = _prefix_tables(cfg, model, sources, device, rank)
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     loader = torch.utils.data.DataLoader(
-        MixtureDataset(sources, policy_cfg, cfg.seed, cfg.shift), batch_size=local_batch,
+        MixtureDataset(sources, policy_cfg, cfg.seed, cfg.shift, prefixes), batch_size=local_batch,
         sampler=SampleOrder(start_step, cfg.steps, cfg.grad_accum, local_batch, rank, world),
         num_workers=cfg.workers, persistent_workers=False, pin_memory=device.type == "cuda")
     batches = iter(loader)
@@ -177,7 +187,8 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
         "cpu", enabled=False)
 
     # ---- the loop
-    result = TrainResult(out=cfg.out, start_step=start_step, world_size=world)
+    result = TrainResult(out=cfg.out, start_step=start_step, world_size=world,
+                         prefix_s=time.perf_counter() - t_prefix if prefixes is not None else None)
     progress = _progress(rank, cfg.steps, start_step)
     t_start = time.perf_counter()
     for step in range(start_step, cfg.steps):
@@ -224,6 +235,29 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
     trained = len(result.losses)
     result.samples_per_s = trained * cfg.batch / max(time.perf_counter() - t_start, 1e-9)
     return result
+
+
+def _prefix_tables(cfg: TrainConfig, model: Pi0, sources, device, rank: int) -> list[PrefixTable] | None:
+    """Every frame through the frozen prefix once, when the prefix is the same at every step; None otherwise (the
+    loop then runs it per batch): with the vision tower training, image shifts, `prefix_once` off, or tables that
+    would exceed PREFIX_TABLE_BUDGET."""
+    if not cfg.prefix_once or model.cfg.train_vision or cfg.shift:
+        return None
+    frames = sum(len(s) for s in sources)
+    if frames * PrefixTable.bytes_per_frame(model.cfg) > PREFIX_TABLE_BUDGET:
+        if rank == 0:
+            print(f"prefix: {frames} frames would need more than {PREFIX_TABLE_BUDGET / 2**30:.0f} GiB of keys and "
+                  f"values; running it per batch instead", flush=True)
+        return None
+    from rich.progress import Progress
+
+    model.eval()  # the prefix has no dropout, but a table must not depend on the mode
+    with Progress(disable=rank != 0) as bar:
+        task = bar.add_task("prefix", total=frames)
+        tables = [prefix_table(source, model.cfg, model.prefix_cache, device,
+                               advance=lambda n: bar.advance(task, n)) for source in sources]
+    model.train()
+    return tables
 
 
 class _progress:
