@@ -251,12 +251,16 @@ def _prefix_tables(cfg: TrainConfig, model: Pi0, sources, device, rank: int) -> 
         return None
     from rich.progress import Progress
 
+    start = time.perf_counter()
     model.eval()  # the prefix has no dropout, but a table must not depend on the mode
     with Progress(disable=rank != 0) as bar:
         task = bar.add_task("prefix", total=frames)
         tables = [prefix_table(source, model.cfg, model.prefix_cache, device,
                                advance=lambda n: bar.advance(task, n)) for source in sources]
     model.train()
+    if rank == 0:
+        print(f"prefix: {frames} frames through the frozen VLM once, in {time.perf_counter() - start:.1f} s "
+              f"({frames * PrefixTable.bytes_per_frame(model.cfg) / 2**20:.0f} MiB of keys and values)", flush=True)
     return tables
 
 
