@@ -175,8 +175,7 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
         ckpt_io.load_optimizer(previous, optimizer)
         start_step, history = saved.trainer_state["step"], saved.trainer_state["history"]
 
-    t_prefix = time.perf_counter()
-    prefixes = _prefix_tables(cfg, model, sources, device, rank)
+    prefixes, prefix_s = _prefix_tables(cfg, model, sources, device, rank)
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     loader = torch.utils.data.DataLoader(
         MixtureDataset(sources, policy_cfg, cfg.seed, cfg.shift, prefixes), batch_size=local_batch,
@@ -187,8 +186,7 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
         "cpu", enabled=False)
 
     # ---- the loop
-    result = TrainResult(out=cfg.out, start_step=start_step, world_size=world,
-                         prefix_s=time.perf_counter() - t_prefix if prefixes is not None else None)
+    result = TrainResult(out=cfg.out, start_step=start_step, world_size=world, prefix_s=prefix_s)
     progress = _progress(rank, cfg.steps, start_step)
     t_start = time.perf_counter()
     for step in range(start_step, cfg.steps):
@@ -237,18 +235,19 @@ def train(cfg: TrainConfig, on_step: Callable[[dict], None] | None = None,
     return result
 
 
-def _prefix_tables(cfg: TrainConfig, model: Pi0, sources, device, rank: int) -> list[PrefixTable] | None:
-    """Every frame through the frozen prefix once, when the prefix is the same at every step; None otherwise (the
-    loop then runs it per batch): with the vision tower training, image shifts, `prefix_once` off, or tables that
-    would exceed PREFIX_TABLE_BUDGET."""
+def _prefix_tables(cfg: TrainConfig, model: Pi0, sources, device,
+                   rank: int) -> tuple[list[PrefixTable] | None, float | None]:
+    """(tables, seconds): every frame through the frozen prefix once, when the prefix is the same at every step;
+    (None, None) otherwise, and the loop runs it per batch: with the vision tower training, image shifts,
+    `prefix_once` off, or tables that would exceed PREFIX_TABLE_BUDGET."""
     if not cfg.prefix_once or model.cfg.train_vision or cfg.shift:
-        return None
+        return None, None
     frames = sum(len(s) for s in sources)
     if frames * PrefixTable.bytes_per_frame(model.cfg) > PREFIX_TABLE_BUDGET:
         if rank == 0:
             print(f"prefix: {frames} frames would need more than {PREFIX_TABLE_BUDGET / 2**30:.0f} GiB of keys and "
                   f"values; running it per batch instead", flush=True)
-        return None
+        return None, None
     from rich.progress import Progress
 
     start = time.perf_counter()
@@ -258,10 +257,11 @@ def _prefix_tables(cfg: TrainConfig, model: Pi0, sources, device, rank: int) -> 
         tables = [prefix_table(source, model.cfg, model.prefix_cache, device,
                                advance=lambda n: bar.advance(task, n)) for source in sources]
     model.train()
+    seconds = time.perf_counter() - start
     if rank == 0:
-        print(f"prefix: {frames} frames through the frozen VLM once, in {time.perf_counter() - start:.1f} s "
+        print(f"prefix: {frames} frames through the frozen VLM once, in {seconds:.1f} s "
               f"({frames * PrefixTable.bytes_per_frame(model.cfg) / 2**20:.0f} MiB of keys and values)", flush=True)
-    return tables
+    return tables, seconds
 
 
 class _progress:
