@@ -12,6 +12,7 @@ import subprocess
 import time
 import urllib.request
 from contextlib import contextmanager
+from datetime import datetime, timezone
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -63,15 +64,23 @@ def copy_sources(corpus: Path, tmp_path: Path, names=("hdepic", "nymeria")) -> d
     return sources
 
 
+def quiet_timezone() -> str:
+    """An IANA zone where it is now about 14:00, so that the nightly schedule (02:00, deploy/prefect.yaml) is 12
+    hours away and cannot start an ingest of its own in a test's stack (in UTC one did, in a suite run at 02:00)."""
+    offset = (14 - datetime.now(timezone.utc).hour + 12) % 24 - 12  # hours east of UTC, -12 .. 11
+    return "Etc/GMT" + (f"{-offset:+d}" if offset else "")  # the Etc zones' sign is inverted: Etc/GMT+5 is UTC-5
+
+
 def stack_env(tmp_path: Path, **extra: str) -> dict:
     """The deploy scripts' environment: a fresh port and PREFECT_HOME, the lake, corpus and folders under
-    tmp_path, a worker that polls every second; `extra` adds or overrides."""
+    tmp_path, the nightly schedule in `quiet_timezone`, a worker that polls every second; `extra` adds or
+    overrides."""
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}  # not the session's test server
     env.update(PREFECT_HOME=str(tmp_path / "prefect-home"), PREFECT_API_URL=f"http://127.0.0.1:{port}/api",
                EGOLAKE_PREFECT_PORT=str(port), EGOLAKE_PREFECT_UI="false", EGOLAKE_LAKE=str(tmp_path / "lake"),
                EGOLAKE_CORPUS=str(tmp_path / "corpus"), EGOLAKE_EXPORT=str(tmp_path / "export"),
-               EGOLAKE_COMPARE=str(tmp_path / "compare"), EGOLAKE_TIMEZONE="UTC",
+               EGOLAKE_COMPARE=str(tmp_path / "compare"), EGOLAKE_TIMEZONE=quiet_timezone(),
                PREFECT_WORKER_QUERY_SECONDS="1", PREFECT_WORKER_PREFETCH_SECONDS="5",
                PREFECT_SERVER_ANALYTICS_ENABLED="false", DO_NOT_TRACK="1")
     env.update(extra)

@@ -12,7 +12,6 @@ from deploy_helpers import REPO, copy_sources, log_tail, prefect_stack, stack_en
 from egolake.lake import Lake
 
 SLAM = {"camera_motion": "slam"}
-TIMEZONE = "Europe/Berlin"
 
 
 def _candidates(sources) -> int:
@@ -39,7 +38,7 @@ def test_server_worker_deployments_nightly_ingest(small_corpus, tmp_path):
     if shutil.which("bash") is None:
         pytest.skip("bash is needed for the deploy/ scripts")
     sources = copy_sources(small_corpus, tmp_path)
-    env = stack_env(tmp_path, EGOLAKE_TIMEZONE=TIMEZONE, EGOLAKE_EXTRACT_LIMIT="2")
+    env = stack_env(tmp_path, EGOLAKE_EXTRACT_LIMIT="2")
     with prefect_stack(tmp_path, env) as (api, logs):
         # the deployment's defaults carry lake and sources from the templates; these override sources and speed
         parameters = {"sources": sources, "num_shards": 2, "extract": SLAM}
@@ -52,7 +51,7 @@ def test_server_worker_deployments_nightly_ingest(small_corpus, tmp_path):
 
     [schedule] = deployment.schedules
     assert schedule.active
-    assert schedule.schedule.cron == "0 2 * * *" and schedule.schedule.timezone == TIMEZONE
+    assert schedule.schedule.cron == "0 2 * * *" and schedule.schedule.timezone == env["EGOLAKE_TIMEZONE"]
     assert deployment.parameters["lake"] == str(tmp_path / "lake")
     assert deployment.parameters["sources"]["hdepic"] == str(tmp_path / "corpus" / "hdepic")
     assert deployment.pull_steps == [
