@@ -75,7 +75,7 @@ def measure(preset_name: str, batch: int, steps: int) -> dict:
         "preset": preset_name, "batch": batch,
         "frozen_params_M": sum(p.numel() for p in model.vlm.parameters()) / 1e6,
         "trained_params_M": sum(p.numel() for p in model.trainable_parameters()) / 1e6,
-        "prefix_tokens": cfg.num_cameras * cfg.vision.tokens_per_image + cfg.max_tokens, "suffix_tokens": cfg.chunk + 1,
+        "prefix_tokens": cfg.prefix_length, "suffix_tokens": cfg.chunk + 1,
         "steps_per_s": 1 / cached_s, "samples_per_s": batch / cached_s,
         "prefix_share": prefix_s / (prefix_s + expert_s), "expert_share": expert_s / (prefix_s + expert_s),
         "joint_steps_per_s": 1 / joint_s, "cached_speedup": joint_s / cached_s,

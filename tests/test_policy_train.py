@@ -100,7 +100,7 @@ def test_shift_changes_only_the_images(datasets):
     assert np.array_equal(shifted["images"], expected) and not np.array_equal(plain["images"], expected)
 
 
-def test_prefix_run_once_per_frame_trains_as_the_prefix_run_per_batch(datasets, tmp_path):
+def test_prefix_run_once_per_frame_trains_as_the_prefix_run_per_batch(datasets, tmp_path, monkeypatch):
     once = train(tiny_config(datasets, tmp_path / "once", save_every=0))
     per_batch = train(tiny_config(datasets, tmp_path / "per_batch", save_every=0, prefix_once=False))
     assert once.prefix_s is not None and per_batch.prefix_s is None
@@ -109,6 +109,9 @@ def test_prefix_run_once_per_frame_trains_as_the_prefix_run_per_batch(datasets, 
     # not once per frame where the prefix differs per sample: shifted images, or a vision tower that trains
     assert train(tiny_config(datasets, tmp_path / "shift", steps=1, save_every=0, shift=2)).prefix_s is None
     assert train(tiny_config(datasets, tmp_path / "vision", steps=1, save_every=0, train_vision=True)).prefix_s is None
+    # nor where the tables would not fit the memory budget
+    monkeypatch.setattr("tasks.policy.train.PREFIX_TABLE_BUDGET", 1000)
+    assert train(tiny_config(datasets, tmp_path / "budget", steps=1, save_every=0)).prefix_s is None
 
 
 def test_checkpoint_round_trip(datasets, tmp_path):

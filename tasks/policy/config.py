@@ -63,6 +63,11 @@ class PolicyConfig:
     train_vision: bool = False
 
     @property
+    def prefix_length(self) -> int:
+        """Tokens of the prefix: every camera slot's image tokens, then the prompt."""
+        return self.num_cameras * self.vision.tokens_per_image + self.max_tokens
+
+    @property
     def expert(self) -> StackConfig:
         return replace(self.lm, width=self.expert_width, mlp=self.expert_mlp)
 

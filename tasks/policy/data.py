@@ -337,8 +337,7 @@ class PrefixTable:
 
     @staticmethod
     def bytes_per_frame(cfg: PolicyConfig) -> int:
-        length = cfg.num_cameras * cfg.vision.tokens_per_image + cfg.max_tokens
-        return 2 * cfg.lm.depth * cfg.lm.num_kv_heads * length * cfg.lm.head_dim * 4 + length
+        return 2 * cfg.lm.depth * cfg.lm.num_kv_heads * cfg.prefix_length * cfg.lm.head_dim * 4 + cfg.prefix_length
 
 
 def prefix_inputs(source: LoadedSource, frames, cfg: PolicyConfig, images: np.ndarray | None = None) -> dict:

@@ -217,6 +217,8 @@ class Pi0(nn.Module):
         x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * actions
         target = noise - actions
         if "prefix_keys" in batch:  # run once per frame before training (tasks/policy/train.py)
+            if joint:
+                raise EgolakeError("the joint forward needs the batch's images and prompt, not the frames' prefix")
             kv = list(zip(batch["prefix_keys"].unbind(1), batch["prefix_values"].unbind(1)))
             v = self.cached_velocity(kv, batch["prefix_valid"], batch["state"], x_t, t)
         else:
