@@ -1,12 +1,19 @@
-"""Does a frozen VLM of `egolake vlm-pretrain` tell where the instruction's objects are? A linear probe on what the
-action expert is meant to read: the last LM layer's value vector at the prompt's last token (the vector the
-pretraining's grounding head, dropped afterwards, was linear on), refitted by ridge regression to the food's and the
-container's mean image position in each camera, on labelled expert episodes of the four-task suite
-(tasks/vlm/scene_views.py). Printed: per target, the RMS error on the fitted moments and on held-out later episodes,
-as a share of the target's own spread (1.0: the vector says nothing about it; 0: exact).
+"""Does a frozen VLM tell where the instruction's objects are? Two readers of the food's and the container's mean
+image position in each camera, on labelled expert episodes of the four-task suite (tasks/vlm/scene_views.py):
 
-Usage: MUJOCO_GL=egl python bench/vlm_grounding_probe.py --vlm DIR [--episodes-per-task 8] [--seed 999] [--ridge 1]
-(--seed 0 with the VLM's own seed probes the layouts it was trained on; another seed, fresh layouts)."""
+- `--reader ridge`: a linear probe on the last LM layer's value vector at the prompt's last token (the vector the
+  grounding head of `egolake vlm-pretrain`, dropped afterwards, was linear on), refitted by ridge regression;
+- `--reader expert`: a new action expert of the preset, trained to output the positions from the frozen prefix
+  through its own attention (pi0's path, with a zero state and zero noisy actions): what the policy's expert can
+  read, with the whole prefix of every layer, when it is told what to look for.
+
+Printed: per target, the RMS error on the fitted moments and on held-out later episodes, as a share of the
+target's own spread (1.0: the reader finds nothing; 0: exact).
+
+Usage: MUJOCO_GL=egl python bench/vlm_grounding_probe.py [--vlm DIR] [--reader ridge|expert]
+       [--episodes-per-task 8] [--seed 999] [--ridge 1] [--steps 1500]
+Without --vlm the preset's random-initialized VLM is probed (seed 0). --seed 0 with the VLM's own seed probes the
+layouts it was trained on; another seed, fresh layouts."""
 from __future__ import annotations
 
 import argparse
@@ -29,58 +36,120 @@ from tasks.policy.tokenizer import make_tokenizer  # noqa: E402
 from tasks.vlm.pretrain import grounding_targets  # noqa: E402
 from tasks.vlm.scene_views import CLASSES, render_views  # noqa: E402
 
-FIT_SHARE = 0.75  # moments are in episode order: the first episodes fit the probe, the later ones test it
+FIT_SHARE = 0.75  # of every task's episodes: the first fit the probe, the later ones test it
 TARGETS = [f"{o} {c} {a}" for o in ("food", "container") for c in ("third-person", "wrist") for a in ("x", "y")]
 
 
-def grounding_values(model: Pi0, views, batch: int = 32) -> np.ndarray:
-    """(N, kv width) last-layer values at each moment's prompt's last token."""
+def prefix_inputs(model: Pi0, views) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The model's inputs of every moment: images (N, cameras, 3, S, S), image mask, prompt tokens, token mask."""
     cfg = model.cfg
     tokenizer = make_tokenizer(cfg.tokenizer, cfg.max_tokens, cfg.vlm_path)
     prompts = [tokenizer.encode(task.instruction) for task in views.tasks]
     tokens = torch.from_numpy(np.stack([prompts[i][0] for i in views.task_index]))
     token_mask = torch.from_numpy(np.stack([prompts[i][1] for i in views.task_index]))
     images = torch.from_numpy(to_model_images(views.images))
-    out = []
+    return images, torch.ones(images.shape[:2], dtype=torch.bool), tokens, token_mask
+
+
+def frozen_prefix(model: Pi0, views, batch: int = 32) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
+    """Every moment's per-layer prefix keys and values, (N, KV heads, L, head dim) each, and its valid mask."""
+    inputs = prefix_inputs(model, views)
+    parts = []
     with torch.no_grad():
-        for s in range(0, len(images), batch):
-            part = slice(s, s + batch)
-            n = len(images[part])
-            kv, valid = model.prefix_cache(images[part], torch.ones(n, images.shape[1], dtype=torch.bool),
-                                           tokens[part], token_mask[part])
-            last = valid.long().cumsum(1).argmax(1)
-            out.append(kv[-1][1].transpose(1, 2).flatten(2)[torch.arange(n), last])
-    return torch.cat(out).numpy().astype(np.float64)
+        for s in range(0, len(inputs[0]), batch):
+            parts.append(model.prefix_cache(*(x[s:s + batch] for x in inputs)))
+    kv = [tuple(torch.cat([p[0][layer][i] for p in parts]) for i in range(2)) for layer in range(len(parts[0][0]))]
+    return kv, torch.cat([p[1] for p in parts])
 
 
-def probe_errors(x: np.ndarray, y: np.ndarray, visible: np.ndarray, ridge: float) -> dict[str, np.ndarray]:
-    """Relative RMS error per target column on the fit and held-out moments, over moments where the object is in
-    view. x (N, D), y (N, K), visible (N, K) bool."""
-    x = np.concatenate([x, np.ones((len(x), 1))], axis=1)
-    split = int(len(x) * FIT_SHARE)
-    parts = {"fit": np.arange(split), "held out": np.arange(split, len(x))}
-    fit = parts["fit"]
-    weights = np.linalg.solve(x[fit].T @ x[fit] + ridge * np.eye(x.shape[1]), x[fit].T @ y[fit])
+def grounding_values(kv: list[tuple[torch.Tensor, torch.Tensor]], valid: torch.Tensor) -> np.ndarray:
+    """(N, kv width) last-layer values at each moment's prompt's last token."""
+    last = valid.long().cumsum(1).argmax(1)
+    values = kv[-1][1].transpose(1, 2).flatten(2)  # (N, L, KV heads x head dim)
+    return values[torch.arange(len(values)), last].numpy().astype(np.float64)
+
+
+def splits(episode_index: np.ndarray) -> dict[str, np.ndarray]:
+    """The first FIT_SHARE of every task's episodes fit the reader; its later episodes, layouts it never saw,
+    test it (every task on both sides, so that a task held out whole does not pass for a layout held out)."""
+    episodes = int(episode_index.max()) + 1
+    fit = episode_index < min(max(1, round(episodes * FIT_SHARE)), max(episodes - 1, 1))
+    return {"fit": np.flatnonzero(fit), "held out": np.flatnonzero(~fit)}
+
+
+def relative_errors(predicted: np.ndarray, y: np.ndarray, visible: np.ndarray,
+                    episode_index: np.ndarray) -> dict[str, np.ndarray]:
+    """Per part and target column, the RMS error over moments where the object is in view, as a share of the
+    target's spread there."""
     errors = {}
-    for name, rows in parts.items():
-        residual, target, seen = x[rows] @ weights - y[rows], y[rows], visible[rows]
+    for name, rows in splits(episode_index).items():
+        residual, target, seen = predicted[rows] - y[rows], y[rows], visible[rows]
         errors[name] = np.array([np.sqrt(np.mean(residual[seen[:, j], j] ** 2))
                                  / max(np.std(target[seen[:, j], j]), 1e-9) for j in range(y.shape[1])])
     return errors
 
 
+def ridge_predictions(x: np.ndarray, y: np.ndarray, episode_index: np.ndarray, ridge: float) -> np.ndarray:
+    """Fitted on the first FIT_SHARE of the moments (all targets; an object out of view has position 0)."""
+    x = np.concatenate([x, np.ones((len(x), 1))], axis=1)
+    fit = splits(episode_index)["fit"]
+    weights = np.linalg.solve(x[fit].T @ x[fit] + ridge * np.eye(x.shape[1]), x[fit].T @ y[fit])
+    return x @ weights
+
+
+def expert_predictions(model: Pi0, kv, valid: torch.Tensor, y: np.ndarray, visible: np.ndarray,
+                       episode_index: np.ndarray, steps: int, batch: int = 64, lr: float = 1e-3,
+                       seed: int = 0) -> np.ndarray:
+    """A new expert on the same frozen VLM, trained on the fit moments to output the standardized targets at its
+    first action token; its predictions for all moments, in the targets' units."""
+    fit = splits(episode_index)["fit"]
+    mean, scale = y[fit].mean(0), y[fit].std(0) + 1e-9
+    target = torch.from_numpy((y - mean) / scale).float()
+    weight = torch.from_numpy(visible).float()
+    torch.manual_seed(seed)
+    reader = Pi0(model.cfg, vlm=model.vlm).train()
+    optimizer = torch.optim.AdamW(reader.trainable_parameters(), lr=lr)
+    cfg, k = model.cfg, y.shape[1]
+
+    def read(rows) -> torch.Tensor:
+        n = len(rows)
+        zeros = torch.zeros(n, cfg.chunk, cfg.action_dim)
+        out = reader.cached_velocity([(keys[rows], values[rows]) for keys, values in kv], valid[rows],
+                                     torch.zeros(n, cfg.state_dim), zeros, torch.full((n,), 0.5))
+        return out[:, 0, :k]
+
+    rng = np.random.default_rng(seed)
+    for step in range(steps):
+        rows = torch.from_numpy(rng.choice(fit, size=batch))
+        loss = ((read(rows) - target[rows]) ** 2 * weight[rows]).sum() / weight[rows].sum().clamp(min=1)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if (step + 1) % max(steps // 5, 1) == 0:
+            print(f"  expert reader step {step + 1}/{steps}: loss {loss.item():.3f}")
+    reader.eval()
+    with torch.no_grad():
+        out = torch.cat([read(torch.arange(s, min(s + 256, len(y)))) for s in range(0, len(y), 256)])
+    return out.numpy().astype(np.float64) * scale + mean
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vlm", required=True, help="a folder of `egolake vlm-pretrain`")
+    p.add_argument("--vlm", help="a folder of `egolake vlm-pretrain` (default: the preset's random VLM)")
+    p.add_argument("--reader", choices=("ridge", "expert"), default="ridge")
+    p.add_argument("--steps", type=int, default=1500, help="training steps of the expert reader")
     p.add_argument("--preset", default="small")
     p.add_argument("--episodes-per-task", type=int, default=8)
     p.add_argument("--seed", type=int, default=999, help="episode seed (the VLM's own seed: its training layouts)")
     p.add_argument("--ridge", type=float, default=1.0)
     args = p.parse_args()
     torch.manual_seed(0)
-    vlm = load_vlm(args.vlm)
-    cfg = config_for_vlm(preset(args.preset), vlm, args.vlm)
-    model = Pi0(cfg, vlm).eval()
+    if args.vlm:
+        vlm = load_vlm(args.vlm)
+        model = Pi0(config_for_vlm(preset(args.preset), vlm, args.vlm), vlm).eval()
+    else:
+        model = Pi0(preset(args.preset)).eval()
+    cfg = model.cfg
     start = time.perf_counter()
     views = render_views(resolve_suite("aloha"), args.episodes_per_task, args.seed, cfg.vision.image_size,
                          cfg.vision.image_size // cfg.vision.patch_size)
@@ -89,10 +158,16 @@ def main() -> int:
     xy, visible = grounding_targets(torch.from_numpy(views.labels), objects)  # (N, 2, cameras, 2), (N, 2, cameras)
     y = xy.reshape(len(xy), -1).numpy().astype(np.float64)
     seen = np.repeat(visible.reshape(len(xy), -1).numpy(), 2, axis=1)
-    errors = probe_errors(grounding_values(model, views), y, seen, args.ridge)
+    kv, valid = frozen_prefix(model, views)
+    if args.reader == "ridge":
+        predicted = ridge_predictions(grounding_values(kv, valid), y, views.episode_index, args.ridge)
+        how = f"ridge {args.ridge:g}"
+    else:
+        predicted = expert_predictions(model, kv, valid, y, seen, views.episode_index, args.steps)
+        how = f"expert, {args.steps} steps"
+    errors = relative_errors(predicted, y, seen, views.episode_index)
     print(f"{len(views.images)} moments of {args.episodes_per_task} episodes per task (seed {args.seed}) in "
-          f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), "
-          f"ridge {args.ridge:g}")
+          f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), {how}")
     print(f"{'target':24s} {'fit':>6s} {'held out':>9s}")
     for j, name in enumerate(TARGETS):
         print(f"{name:24s} {errors['fit'][j]:6.2f} {errors['held out'][j]:9.2f}")

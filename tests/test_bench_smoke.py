@@ -11,8 +11,6 @@ Benches left out, each already exits non-zero when its run breaks:
 - ingest_scaleout.py: a `prefect server start`, two Dask clusters of separate scheduler and worker processes and
   three CLI ingests of a synthetic corpus of the four datasets (minutes at its smallest corpus); the path it
   measures is tested in tests/test_flows.py (an existing Dask cluster's rows).
-- vlm_grounding_probe.py: needs a VLM folder of `egolake vlm-pretrain` (minutes to build even at the tiny preset
-  with the renders); its probe is tested below on data whose answer is known.
 - compare_mixtures.py: synthesises and ingests a corpus of 90 actions per dataset, then pre-trains, post-trains and
   evaluates four mixtures (tens of minutes). It would need its corpus size, `--min-episodes` and training steps
   all turned down at once, e.g. a `--smoke` preset of CALIBRATED.
@@ -75,13 +73,17 @@ SMOKE = {
     "synth_speed.py": (
         ["--clips", "1", "--datasets", "nymeria", "--fisheye-size", "160", "--trajectory-hz", "100"],
         [rf"^nymeria +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$", rf"^all +\d+ +1 +{NUMBER} +{NUMBER} +{NUMBER}$"]),
+    # the preset's random VLM (no --vlm folder), the expert reader: 2 episodes per task, 1 of them held out
+    "vlm_grounding_probe.py": (
+        ["--preset", "tiny", "--reader", "expert", "--episodes-per-task", "2", "--steps", "5"],
+        [r"^\d+ moments of 2 episodes per task .* expert, 5 steps$",
+         rf"^food third-person x +{NUMBER} +{NUMBER}$", rf"^container wrist y +{NUMBER} +{NUMBER}$"]),
     "train_speed.py": (
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
         [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +{NUMBER} "
          rf"+{NUMBER}x +\d+$"]),
 }
-EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "ingest_scaleout.py", "compare_mixtures.py",
-            "vlm_grounding_probe.py"}
+EXCLUDED = {"prefect_overhead.py", "fault_matrix.py", "ingest_scaleout.py", "compare_mixtures.py"}
 HELPERS = {"corpus_units.py"}  # imported by benches, not one itself
 
 
@@ -111,6 +113,9 @@ def test_the_grounding_probe_tells_information_from_none():
     y = np.stack([x @ rng.normal(size=8), rng.normal(size=400)], axis=1)  # one target linear in x, one unrelated
     visible = np.ones_like(y, dtype=bool)
     visible[::3, 0] = False  # moments where the object is out of view are not scored
-    errors = probe.probe_errors(x, y, visible, ridge=1e-3)
+    episode = np.tile(np.repeat(np.arange(8), 25), 2)  # two tasks of 8 episodes, 25 moments each
+    held_out = probe.splits(episode)["held out"]
+    assert set(held_out // 200) == {0, 1} and set(episode[held_out]) == {6, 7}  # the later episodes of each task
+    errors = probe.relative_errors(probe.ridge_predictions(x, y, episode, ridge=1e-3), y, visible, episode)
     assert errors["fit"][0] < 0.01 and errors["held out"][0] < 0.01
     assert 0.9 < errors["fit"][1] <= 1.0 and errors["held out"][1] > 0.95

@@ -37,6 +37,7 @@ class SceneViews:
     labels: np.ndarray  # (N, cameras, G*G, 3, len(CLASSES)) float32: per patch and class, the share of its pixels
     # and their mean x, y (image coordinates in [-1, 1]; 0 where the class is absent)
     task_index: np.ndarray  # (N,) the moment's task in `tasks`
+    episode_index: np.ndarray  # (N,) the moment's episode within its task (0 .. episodes per task - 1)
     tasks: list[Task]
     episodes: int
 
@@ -86,7 +87,7 @@ class _Segmenter:
 
 def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_size: int, grid: int,
                  on_episode: Callable[[], None] | None = None) -> SceneViews:
-    images, labels, task_index = [], [], []
+    images, labels, task_index, episode_index = [], [], [], []
     for index, task in enumerate(tasks):
         env = PickPlaceEnv(task, image_size=RENDER_SIZE)
         segment = _Segmenter(env)
@@ -102,6 +103,7 @@ def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_siz
                     images.append(resize_frames(frames.float() / 255.0, image_size))
                     labels.append(np.stack([patch_labels(segment(env, camera), grid) for camera in env.cameras]))
                     task_index.append(index)
+                    episode_index.append(episode)
                 observation, _, terminated, truncated, _ = env.step(expert.act())
                 step += 1
                 done = terminated or truncated or (expert.finished and env.score.success)
@@ -109,5 +111,5 @@ def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_siz
                 on_episode()
         segment.renderer.close()
         env.close()
-    return SceneViews(np.stack(images), np.stack(labels), np.array(task_index), list(tasks),
+    return SceneViews(np.stack(images), np.stack(labels), np.array(task_index), np.array(episode_index), list(tasks),
                       episodes_per_task * len(tasks))
