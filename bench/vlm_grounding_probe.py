@@ -8,7 +8,8 @@ image position in each camera, on labelled expert episodes of the four-task suit
   read, with the whole prefix of every layer, when it is told what to look for.
 
 Printed: per target, the RMS error on the fitted moments and on held-out later episodes, as a share of the
-target's own spread (1.0: the reader finds nothing; 0: exact).
+target's own spread (1.0: the reader finds nothing; 0: exact), and on the held-out ones in pixels of the policy's
+image.
 
 Usage: MUJOCO_GL=egl python bench/vlm_grounding_probe.py [--vlm DIR] [--reader ridge|expert]
        [--episodes-per-task 8] [--seed 999] [--ridge 1] [--steps 1500]
@@ -168,9 +169,12 @@ def main() -> int:
     errors = relative_errors(predicted, y, seen, views.episode_index)
     print(f"{len(views.images)} moments of {args.episodes_per_task} episodes per task (seed {args.seed}) in "
           f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), {how}")
-    print(f"{'target':24s} {'fit':>6s} {'held out':>9s}")
+    held_out = splits(views.episode_index)["held out"]
+    pixels = [np.sqrt(np.mean((predicted[held_out, j] - y[held_out, j])[seen[held_out, j]] ** 2))
+              * cfg.vision.image_size / 2 for j in range(len(TARGETS))]  # positions are in [-1, 1] of the image
+    print(f"{'target':24s} {'fit':>6s} {'held out':>9s} {'held out, px':>13s}")
     for j, name in enumerate(TARGETS):
-        print(f"{name:24s} {errors['fit'][j]:6.2f} {errors['held out'][j]:9.2f}")
+        print(f"{name:24s} {errors['fit'][j]:6.2f} {errors['held out'][j]:9.2f} {pixels[j]:13.1f}")
     return 0
 
 
