@@ -91,7 +91,7 @@ def relative_errors(predicted: np.ndarray, y: np.ndarray, visible: np.ndarray,
 
 
 def ridge_predictions(x: np.ndarray, y: np.ndarray, episode_index: np.ndarray, ridge: float) -> np.ndarray:
-    """Fitted on the first FIT_SHARE of the moments (all targets; an object out of view has position 0)."""
+    """Fitted on the fit episodes of `splits` (all targets; an object out of view has position 0)."""
     x = np.concatenate([x, np.ones((len(x), 1))], axis=1)
     fit = splits(episode_index)["fit"]
     weights = np.linalg.solve(x[fit].T @ x[fit] + ridge * np.eye(x.shape[1]), x[fit].T @ y[fit])

@@ -119,3 +119,40 @@ def test_the_grounding_probe_tells_information_from_none():
     errors = probe.relative_errors(probe.ridge_predictions(x, y, episode, ridge=1e-3), y, visible, episode)
     assert errors["fit"][0] < 0.01 and errors["held out"][0] < 0.01
     assert 0.9 < errors["fit"][1] <= 1.0 and errors["held out"][1] > 0.95
+
+
+def test_the_expert_reader_finds_what_the_frozen_prefix_shows():
+    """A bright square at a random patch of a dark third-person image: told its position, a new expert reads it
+    from the frozen random VLM's prefix in layouts it never saw; a column unrelated to the images it cannot read."""
+    import importlib.util
+
+    import torch
+
+    from tasks.policy.config import preset
+    from tasks.policy.model import Pi0
+    from tasks.policy.tokenizer import make_tokenizer
+
+    spec = importlib.util.spec_from_file_location("vlm_grounding_probe", BENCH / "vlm_grounding_probe.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    torch.manual_seed(0)
+    model = Pi0(preset("tiny")).eval()
+    size, patch = model.cfg.vision.image_size, model.cfg.vision.patch_size
+    grid, n = size // patch, 240
+    rng = np.random.default_rng(0)
+    cells = rng.integers(0, grid, size=(n, 2))  # (column, row) of the square
+    images = -np.ones((n, 2, 3, size, size), dtype=np.float32)  # [-1, 1]: black
+    for i, (col, row) in enumerate(cells):
+        images[i, 0, :, row * patch:(row + 1) * patch, col * patch:(col + 1) * patch] = 1.0
+    tokens, token_mask = make_tokenizer("bytes", model.cfg.max_tokens).encode("put the square")
+    inputs = (torch.from_numpy(images), torch.ones(n, 2, dtype=torch.bool),
+              torch.from_numpy(np.stack([tokens] * n)), torch.from_numpy(np.stack([token_mask] * n)))
+    with torch.no_grad():
+        kv, valid = model.prefix_cache(*inputs)
+    y = np.concatenate([(cells + 0.5) / grid * 2 - 1, rng.normal(size=(n, 1))], axis=1)
+    visible = np.ones_like(y, dtype=bool)
+    episode = np.repeat(np.arange(12), 20)
+    predicted = probe.expert_predictions(model, kv, valid, y, visible, episode, steps=1000, lr=3e-3)
+    errors = probe.relative_errors(predicted, y, visible, episode)
+    assert errors["held out"][:2].max() < 0.3, errors
+    assert errors["held out"][2] > 0.9, errors
