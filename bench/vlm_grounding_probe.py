@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tasks.evaluate.task import resolve_suite  # noqa: E402
 from tasks.policy.config import preset  # noqa: E402
-from tasks.policy.data import to_model_images  # noqa: E402
+from tasks.policy.data import PrefixTable, prefix_table_of, to_model_images  # noqa: E402
 from tasks.policy.model import Pi0, config_for_vlm, load_vlm  # noqa: E402
 from tasks.policy.tokenizer import make_tokenizer  # noqa: E402
 from tasks.vlm.pretrain import grounding_targets  # noqa: E402
@@ -41,33 +41,27 @@ FIT_SHARE = 0.75  # of every task's episodes: the first fit the probe, the later
 TARGETS = [f"{o} {c} {a}" for o in ("food", "container") for c in ("third-person", "wrist") for a in ("x", "y")]
 
 
-def prefix_inputs(model: Pi0, views) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The model's inputs of every moment: images (N, cameras, 3, S, S), image mask, prompt tokens, token mask."""
+def views_prefix(model: Pi0, views) -> PrefixTable:
+    """Every moment through the frozen prefix: both cameras and the moment's task instruction."""
     cfg = model.cfg
     tokenizer = make_tokenizer(cfg.tokenizer, cfg.max_tokens, cfg.vlm_path)
     prompts = [tokenizer.encode(task.instruction) for task in views.tasks]
-    tokens = torch.from_numpy(np.stack([prompts[i][0] for i in views.task_index]))
-    token_mask = torch.from_numpy(np.stack([prompts[i][1] for i in views.task_index]))
-    images = torch.from_numpy(to_model_images(views.images))
-    return images, torch.ones(images.shape[:2], dtype=torch.bool), tokens, token_mask
+    tokens = np.stack([prompts[i][0] for i in views.task_index])
+    token_mask = np.stack([prompts[i][1] for i in views.task_index])
+
+    def inputs_of(rows: np.ndarray) -> dict:
+        return {"images": to_model_images(views.images[rows]),
+                "image_mask": np.ones((len(rows), views.images.shape[1]), bool),
+                "tokens": tokens[rows], "token_mask": token_mask[rows]}
+
+    return prefix_table_of(len(views.images), inputs_of, model.prefix_cache, "cpu")
 
 
-def frozen_prefix(model: Pi0, views, batch: int = 32) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
-    """Every moment's per-layer prefix keys and values, (N, KV heads, L, head dim) each, and its valid mask."""
-    inputs = prefix_inputs(model, views)
-    parts = []
-    with torch.no_grad():
-        for s in range(0, len(inputs[0]), batch):
-            parts.append(model.prefix_cache(*(x[s:s + batch] for x in inputs)))
-    kv = [tuple(torch.cat([p[0][layer][i] for p in parts]) for i in range(2)) for layer in range(len(parts[0][0]))]
-    return kv, torch.cat([p[1] for p in parts])
-
-
-def grounding_values(kv: list[tuple[torch.Tensor, torch.Tensor]], valid: torch.Tensor) -> np.ndarray:
+def grounding_values(table: PrefixTable) -> np.ndarray:
     """(N, kv width) last-layer values at each moment's prompt's last token."""
-    last = valid.long().cumsum(1).argmax(1)
-    values = kv[-1][1].transpose(1, 2).flatten(2)  # (N, L, KV heads x head dim)
-    return values[torch.arange(len(values)), last].numpy().astype(np.float64)
+    last = table.valid.cumsum(1).argmax(1)
+    values = np.swapaxes(table.values[:, -1], 1, 2)  # (N, L, KV heads, head dim)
+    return values[np.arange(len(values)), last].reshape(len(values), -1).astype(np.float64)
 
 
 def splits(episode_index: np.ndarray) -> dict[str, np.ndarray]:
@@ -78,15 +72,16 @@ def splits(episode_index: np.ndarray) -> dict[str, np.ndarray]:
     return {"fit": np.flatnonzero(fit), "held out": np.flatnonzero(~fit)}
 
 
-def relative_errors(predicted: np.ndarray, y: np.ndarray, visible: np.ndarray,
-                    episode_index: np.ndarray) -> dict[str, np.ndarray]:
-    """Per part and target column, the RMS error over moments where the object is in view, as a share of the
-    target's spread there."""
+def reader_errors(predicted: np.ndarray, y: np.ndarray, visible: np.ndarray,
+                  episode_index: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """Per part ("fit", "held out") and target column, over moments where the object is in view: the RMS error
+    ("rms", in the targets' units) and that as a share of the target's spread there ("relative")."""
     errors = {}
     for name, rows in splits(episode_index).items():
         residual, target, seen = predicted[rows] - y[rows], y[rows], visible[rows]
-        errors[name] = np.array([np.sqrt(np.mean(residual[seen[:, j], j] ** 2))
-                                 / max(np.std(target[seen[:, j], j]), 1e-9) for j in range(y.shape[1])])
+        rms = np.array([np.sqrt(np.mean(residual[seen[:, j], j] ** 2)) for j in range(y.shape[1])])
+        spread = np.array([np.std(target[seen[:, j], j]) for j in range(y.shape[1])])
+        errors[name] = {"rms": rms, "relative": rms / np.maximum(spread, 1e-9)}
     return errors
 
 
@@ -98,7 +93,7 @@ def ridge_predictions(x: np.ndarray, y: np.ndarray, episode_index: np.ndarray, r
     return x @ weights
 
 
-def expert_predictions(model: Pi0, kv, valid: torch.Tensor, y: np.ndarray, visible: np.ndarray,
+def expert_predictions(model: Pi0, table: PrefixTable, y: np.ndarray, visible: np.ndarray,
                        episode_index: np.ndarray, steps: int, batch: int = 64, lr: float = 1e-3,
                        seed: int = 0) -> np.ndarray:
     """A new expert on the same frozen VLM, trained on the fit moments to output the standardized targets at its
@@ -111,12 +106,13 @@ def expert_predictions(model: Pi0, kv, valid: torch.Tensor, y: np.ndarray, visib
     reader = Pi0(model.cfg, vlm=model.vlm).train()
     optimizer = torch.optim.AdamW(reader.trainable_parameters(), lr=lr)
     cfg, k = model.cfg, y.shape[1]
+    keys, values, valid = (torch.from_numpy(a) for a in (table.keys, table.values, table.valid))
 
     def read(rows) -> torch.Tensor:
         n = len(rows)
         zeros = torch.zeros(n, cfg.chunk, cfg.action_dim)
-        out = reader.cached_velocity([(keys[rows], values[rows]) for keys, values in kv], valid[rows],
-                                     torch.zeros(n, cfg.state_dim), zeros, torch.full((n,), 0.5))
+        kv = list(zip(keys[rows].unbind(1), values[rows].unbind(1)))
+        out = reader.cached_velocity(kv, valid[rows], torch.zeros(n, cfg.state_dim), zeros, torch.full((n,), 0.5))
         return out[:, 0, :k]
 
     rng = np.random.default_rng(seed)
@@ -159,22 +155,21 @@ def main() -> int:
     xy, visible = grounding_targets(torch.from_numpy(views.labels), objects)  # (N, 2, cameras, 2), (N, 2, cameras)
     y = xy.reshape(len(xy), -1).numpy().astype(np.float64)
     seen = np.repeat(visible.reshape(len(xy), -1).numpy(), 2, axis=1)
-    kv, valid = frozen_prefix(model, views)
+    table = views_prefix(model, views)
     if args.reader == "ridge":
-        predicted = ridge_predictions(grounding_values(kv, valid), y, views.episode_index, args.ridge)
+        predicted = ridge_predictions(grounding_values(table), y, views.episode_index, args.ridge)
         how = f"ridge {args.ridge:g}"
     else:
-        predicted = expert_predictions(model, kv, valid, y, seen, views.episode_index, args.steps)
+        predicted = expert_predictions(model, table, y, seen, views.episode_index, args.steps)
         how = f"expert, {args.steps} steps"
-    errors = relative_errors(predicted, y, seen, views.episode_index)
+    errors = reader_errors(predicted, y, seen, views.episode_index)
     print(f"{len(views.images)} moments of {args.episodes_per_task} episodes per task (seed {args.seed}) in "
           f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), {how}")
-    held_out = splits(views.episode_index)["held out"]
-    pixels = [np.sqrt(np.mean((predicted[held_out, j] - y[held_out, j])[seen[held_out, j]] ** 2))
-              * cfg.vision.image_size / 2 for j in range(len(TARGETS))]  # positions are in [-1, 1] of the image
+    pixels = errors["held out"]["rms"] * cfg.vision.image_size / 2  # positions are in [-1, 1] of the image
     print(f"{'target':24s} {'fit':>6s} {'held out':>9s} {'held out, px':>13s}")
     for j, name in enumerate(TARGETS):
-        print(f"{name:24s} {errors['fit'][j]:6.2f} {errors['held out'][j]:9.2f} {pixels[j]:13.1f}")
+        print(f"{name:24s} {errors['fit']['relative'][j]:6.2f} {errors['held out']['relative'][j]:9.2f} "
+              f"{pixels[j]:13.1f}")
     return 0
 
 

@@ -77,7 +77,8 @@ SMOKE = {
     "vlm_grounding_probe.py": (
         ["--preset", "tiny", "--reader", "expert", "--episodes-per-task", "2", "--steps", "5"],
         [r"^\d+ moments of 2 episodes per task .* expert, 5 steps$",
-         rf"^food third-person x +{NUMBER} +{NUMBER} +{NUMBER}$", rf"^container wrist y +{NUMBER} +{NUMBER} +{NUMBER}$"]),
+         rf"^food third-person x +{NUMBER} +{NUMBER} +{NUMBER}$",
+         rf"^container wrist y +{NUMBER} +{NUMBER} +{NUMBER}$"]),
     "train_speed.py": (
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
         [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +{NUMBER} "
@@ -116,9 +117,10 @@ def test_the_grounding_probe_tells_information_from_none():
     episode = np.tile(np.repeat(np.arange(8), 25), 2)  # two tasks of 8 episodes, 25 moments each
     held_out = probe.splits(episode)["held out"]
     assert set(held_out // 200) == {0, 1} and set(episode[held_out]) == {6, 7}  # the later episodes of each task
-    errors = probe.relative_errors(probe.ridge_predictions(x, y, episode, ridge=1e-3), y, visible, episode)
-    assert errors["fit"][0] < 0.01 and errors["held out"][0] < 0.01
-    assert 0.9 < errors["fit"][1] <= 1.0 and errors["held out"][1] > 0.95
+    errors = probe.reader_errors(probe.ridge_predictions(x, y, episode, ridge=1e-3), y, visible, episode)
+    fit, held_out = errors["fit"]["relative"], errors["held out"]["relative"]
+    assert fit[0] < 0.01 and held_out[0] < 0.01
+    assert 0.9 < fit[1] <= 1.0 and held_out[1] > 0.95
 
 
 def test_the_expert_reader_finds_what_the_frozen_prefix_shows():
@@ -129,6 +131,7 @@ def test_the_expert_reader_finds_what_the_frozen_prefix_shows():
     import torch
 
     from tasks.policy.config import preset
+    from tasks.policy.data import prefix_table_of
     from tasks.policy.model import Pi0
     from tasks.policy.tokenizer import make_tokenizer
 
@@ -145,14 +148,14 @@ def test_the_expert_reader_finds_what_the_frozen_prefix_shows():
     for i, (col, row) in enumerate(cells):
         images[i, 0, :, row * patch:(row + 1) * patch, col * patch:(col + 1) * patch] = 1.0
     tokens, token_mask = make_tokenizer("bytes", model.cfg.max_tokens).encode("put the square")
-    inputs = (torch.from_numpy(images), torch.ones(n, 2, dtype=torch.bool),
-              torch.from_numpy(np.stack([tokens] * n)), torch.from_numpy(np.stack([token_mask] * n)))
-    with torch.no_grad():
-        kv, valid = model.prefix_cache(*inputs)
+    table = prefix_table_of(n, lambda rows: {"images": images[rows], "image_mask": np.ones((len(rows), 2), bool),
+                                             "tokens": np.stack([tokens] * len(rows)),
+                                             "token_mask": np.stack([token_mask] * len(rows))},
+                            model.prefix_cache, "cpu")
     y = np.concatenate([(cells + 0.5) / grid * 2 - 1, rng.normal(size=(n, 1))], axis=1)
     visible = np.ones_like(y, dtype=bool)
     episode = np.repeat(np.arange(12), 20)
-    predicted = probe.expert_predictions(model, kv, valid, y, visible, episode, steps=1000, lr=3e-3)
-    errors = probe.relative_errors(predicted, y, visible, episode)
-    assert errors["held out"][:2].max() < 0.3, errors
-    assert errors["held out"][2] > 0.9, errors
+    predicted = probe.expert_predictions(model, table, y, visible, episode, steps=1000, lr=3e-3)
+    held_out = probe.reader_errors(predicted, y, visible, episode)["held out"]["relative"]
+    assert held_out[:2].max() < 0.3, held_out
+    assert held_out[2] > 0.9, held_out

@@ -353,17 +353,24 @@ def prefix_inputs(source: LoadedSource, frames, cfg: PolicyConfig, images: np.nd
 def prefix_table(source: LoadedSource, cfg: PolicyConfig, run_prefix, device, batch: int = 64,
                  advance=lambda frames: None) -> PrefixTable:
     """Every frame of `source` through `run_prefix` (Pi0.prefix_cache), `batch` frames at a time."""
+    return prefix_table_of(len(source), lambda rows: prefix_inputs(source, rows, cfg), run_prefix, device, batch,
+                           advance)
+
+
+def prefix_table_of(count: int, inputs_of, run_prefix, device, batch: int = 64,
+                    advance=lambda frames: None) -> PrefixTable:
+    """`count` frames through `run_prefix`; `inputs_of(rows)` gives the frames' inputs as `prefix_inputs` does."""
     keys = values = valid = None
-    for first in range(0, len(source), batch):
-        inputs = prefix_inputs(source, np.arange(first, min(first + batch, len(source))), cfg)
+    for first in range(0, count, batch):
+        inputs = inputs_of(np.arange(first, min(first + batch, count)))
         with torch.no_grad():
             kv, mask = run_prefix(*(torch.from_numpy(inputs[k]).to(device)
                                     for k in ("images", "image_mask", "tokens", "token_mask")))
         k = torch.stack([layer_k for layer_k, _ in kv], dim=1).float().cpu().numpy()
         v = torch.stack([layer_v for _, layer_v in kv], dim=1).float().cpu().numpy()
         if keys is None:
-            keys = np.empty((len(source), *k.shape[1:]), np.float32)
-            values, valid = np.empty_like(keys), np.empty((len(source), mask.shape[1]), bool)
+            keys = np.empty((count, *k.shape[1:]), np.float32)
+            values, valid = np.empty_like(keys), np.empty((count, mask.shape[1]), bool)
         rows = slice(first, first + len(k))
         keys[rows], values[rows], valid[rows] = k, v, mask.cpu().numpy()
         advance(len(k))
