@@ -16,7 +16,7 @@ from tasks.policy.model import VLM_RECORD, load_vlm
 from tasks.policy.train import TrainConfig, train
 from tasks.scene.assets import ALL_OBJECTS
 from tasks.vlm.pretrain import VisionPretrainConfig, grounding_targets, pretrain_vision
-from tasks.vlm.scene_views import BACKGROUND, CLASSES, ROBOT, _Segmenter, patch_labels
+from tasks.vlm.scene_views import BACKGROUND, CLASSES, ROBOT, _Segmenter, patch_labels, render_views
 
 
 def test_segmentation_names_the_objects_the_robot_and_background():
@@ -46,6 +46,28 @@ def test_patch_labels_pool_the_shares_and_positions_of_each_patch():
     np.testing.assert_allclose(quarters[:, 0, ROBOT], [0.0, 1.0, 0.0, 1.0])  # row-major: the right column's
     np.testing.assert_allclose(quarters[[1, 3], 1, ROBOT], (1 / 3 + 1) / 2)  # x of the pixels at 1/3 and 1
     np.testing.assert_allclose(quarters[[1, 3], 2, ROBOT], [-2 / 3, 2 / 3])  # y of rows -1, -1/3 and 1/3, 1
+
+
+def test_views_at_random_steps_are_those_steps_of_the_same_episodes():
+    tasks = resolve_tasks("carrot-pot")
+    every = render_views(tasks, 2, seed=5, image_size=32, grid=2)
+    drawn = render_views(tasks, 2, seed=5, image_size=32, grid=2, views_per_episode=3)
+    assert np.all(every.step % 2 == 0) and every.step.max() > 20  # whole episodes, every other step
+    assert sorted(set(drawn.episode_index.tolist())) == [0, 1]
+    assert all(1 <= np.sum(drawn.episode_index == e) <= 3 for e in (0, 1))
+    assert np.all(np.diff(drawn.step[drawn.episode_index == 0]) > 0)
+    checked = 0
+    for row, (episode, step) in enumerate(zip(drawn.episode_index, drawn.step)):
+        if step % 2 or step > every.step[every.episode_index == episode].max():
+            continue  # not a view of the every-other-step run
+        same = np.flatnonzero((every.episode_index == episode) & (every.step == step))
+        assert len(same) == 1  # the same layout and expert: a drawn step looks as that step did
+        np.testing.assert_array_equal(drawn.images[row], every.images[same[0]])
+        np.testing.assert_array_equal(drawn.labels[row], every.labels[same[0]])
+        checked += 1
+    assert checked >= 3
+    again = render_views(tasks, 2, seed=5, image_size=32, grid=2, views_per_episode=3)
+    np.testing.assert_array_equal(again.step, drawn.step)
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,10 @@ def register(sub) -> None:
                    help="whose scenes are rendered (default %(default)s)")
     p.add_argument("--episodes-per-task", type=int, default=10,
                    help="scripted-expert episodes rendered per task, a view every 2 steps (default %(default)s)")
+    p.add_argument("--views-per-episode", type=int, default=0,
+                   help="0: a view every 2 steps of each episode; k: k views at random steps, the episode cut short "
+                        "after them (thousands of layouts for the cost of a few hundred episodes; default "
+                        "%(default)s)")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -27,8 +31,11 @@ def run(args) -> int:
 
     if min(args.episodes_per_task, args.steps, args.batch) < 1:
         raise EgolakeError("--episodes-per-task, --steps and --batch must be at least 1")
+    if args.views_per_episode < 0:
+        raise EgolakeError("--views-per-episode must be 0 (every 2 steps) or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
-                               steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed)
+                               views_per_episode=args.views_per_episode, steps=args.steps, batch=args.batch,
+                               lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}
 

@@ -42,6 +42,7 @@ class VisionPretrainConfig:
     preset: str = "small"
     suite: str = "all"  # the evaluation suite whose scenes are rendered
     episodes_per_task: int = 10
+    views_per_episode: int = 0  # 0: a view every 2 steps; k: k views at random steps (many layouts, cheaply)
     steps: int = 1500
     batch: int = 64
     lr: float = 1e-3
@@ -108,7 +109,8 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
         rendered += 1
         progress("render", rendered, cfg.episodes_per_task * len(tasks))
 
-    views = render_views(tasks, cfg.episodes_per_task, cfg.seed, policy.vision.image_size, grid, one_episode)
+    views = render_views(tasks, cfg.episodes_per_task, cfg.seed, policy.vision.image_size, grid, one_episode,
+                         cfg.views_per_episode)
     render_s = time.perf_counter() - start
     images = torch.from_numpy(to_model_images(views.images))  # (N, cameras, 3, S, S)
     labels = torch.from_numpy(views.labels)

@@ -28,6 +28,7 @@ CLASSES = ("background", "robot", *sorted(ALL_OBJECTS))
 ROBOT_ROOT = "robot_base"
 RENDER_SIZE = 224  # the env's observation size: views are rendered as observations are, then resized
 EVERY = 2  # steps between two views of an episode (neighbouring control steps look nearly the same)
+EPISODE_STEPS = 40  # an expert episode's length, about: where views at random steps are drawn
 
 
 @dataclass
@@ -38,6 +39,7 @@ class SceneViews:
     # and their mean x, y (image coordinates in [-1, 1]; 0 where the class is absent)
     task_index: np.ndarray  # (N,) the moment's task in `tasks`
     episode_index: np.ndarray  # (N,) the moment's episode within its task (0 .. episodes per task - 1)
+    step: np.ndarray  # (N,) the moment's control step in its episode
     tasks: list[Task]
     episodes: int
 
@@ -86,30 +88,47 @@ class _Segmenter:
 
 
 def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_size: int, grid: int,
-                 on_episode: Callable[[], None] | None = None) -> SceneViews:
-    images, labels, task_index, episode_index = [], [], [], []
+                 on_episode: Callable[[], None] | None = None, views_per_episode: int = 0) -> SceneViews:
+    """Views of `episodes_per_task` scripted-expert episodes per task (each in its own layout): every EVERY-th
+    step, or, with `views_per_episode` k > 0, at up to k steps drawn at random (seeded by the episode) among the
+    first EPISODE_STEPS, the episode cut short after the last of them. One view of each of many layouts costs a
+    few physics steps and one render instead of a whole rendered episode, and a tower trained on thousands of
+    layouts must locate the objects instead of telling a few hundred layouts apart (docs/experiments.md)."""
+    images, labels, task_index, episode_index, steps = [], [], [], [], []
     for index, task in enumerate(tasks):
-        env = PickPlaceEnv(task, image_size=RENDER_SIZE)
+        env = PickPlaceEnv(task, image_size=RENDER_SIZE, render_observations=False)
         segment = _Segmenter(env)
         for episode in range(episodes_per_task):
             episode_seed = rollout_seed(seed, task.name, episode)
-            observation, _ = env.reset(seed=episode_seed)
+            env.reset(seed=episode_seed)
             expert = ScriptedExpert(ExpertNoise())
             expert.reset(env, episode_seed)
+            if views_per_episode:
+                wanted = set(np.random.default_rng([episode_seed, 1]).integers(0, EPISODE_STEPS,
+                                                                               views_per_episode).tolist())
+                last = max(wanted)
             done, step = False, 0
-            while not done:
-                if step % EVERY == 0:
+            while True:
+                if views_per_episode:  # an episode that ends before a drawn step is seen once at its end
+                    due = step in wanted or (done and step < last)
+                else:
+                    due = not done and step % EVERY == 0
+                if due:
+                    observation = env.observation(images=True)
                     frames = torch.from_numpy(np.stack([observation[c] for c in env.cameras])).permute(0, 3, 1, 2)
                     images.append(resize_frames(frames.float() / 255.0, image_size))
                     labels.append(np.stack([patch_labels(segment(env, camera), grid) for camera in env.cameras]))
                     task_index.append(index)
                     episode_index.append(episode)
-                observation, _, terminated, truncated, _ = env.step(expert.act())
+                    steps.append(step)
+                if done or (views_per_episode and step == last):
+                    break
+                _, _, terminated, truncated, _ = env.step(expert.act())
                 step += 1
                 done = terminated or truncated or (expert.finished and env.score.success)
             if on_episode:
                 on_episode()
         segment.renderer.close()
         env.close()
-    return SceneViews(np.stack(images), np.stack(labels), np.array(task_index), np.array(episode_index), list(tasks),
-                      episodes_per_task * len(tasks))
+    return SceneViews(np.stack(images), np.stack(labels), np.array(task_index), np.array(episode_index),
+                      np.array(steps), list(tasks), episodes_per_task * len(tasks))
