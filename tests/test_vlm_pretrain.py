@@ -125,6 +125,25 @@ def test_a_new_expert_trains_on_the_frozen_vlm(tiny_vlm, tmp_path):
                           steps=1, batch=4, workers=0))
 
 
+def test_a_finer_grid_is_the_vlms_own_and_its_policies_train_on_it(tmp_path):
+    from egolake.errors import EgolakeError
+
+    out = tmp_path / "fine-vlm"
+    result = pretrain_vision(VisionPretrainConfig(preset="tiny", suite="aloha", episodes_per_task=2,
+                                                  views_per_episode=2, patch_size=4, steps=2, batch=4), out)
+    assert 8 <= result.views <= 16  # 1-2 views of each of 2 episodes of the four tasks
+    vision = load_vlm(str(out)).config.vision_config
+    assert (vision.image_size, vision.patch_size) == (32, 4)  # 64 patches per image, the preset's 8 has 16
+    data = make_dataset(tmp_path / "demos", episodes=2, frames=8, cameras=2, state_dim=7, action_dim=7)
+    trained = train(TrainConfig(data=[str(data)], out=str(tmp_path / "run"), preset="tiny", vlm=str(out), steps=2,
+                                batch=4, lr=1e-3, workers=0, chunk=6))
+    model, saved = ckpt_io.load_model(trained.checkpoints[-1].path)
+    assert saved.config.vision.patch_size == 4 and saved.config.vision.tokens_per_image == 64
+    with pytest.raises(EgolakeError, match="not a multiple of the patch size 5"):
+        pretrain_vision(VisionPretrainConfig(preset="tiny", episodes_per_task=1, patch_size=5, steps=1),
+                        tmp_path / "odd")
+
+
 def test_a_broken_vlm_record_names_its_file_and_field(tiny_vlm, tmp_path):
     import shutil
 

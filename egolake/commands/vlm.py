@@ -16,6 +16,9 @@ def register(sub) -> None:
                    help="0: a view every 2 steps of each episode; k: k views at random steps, the episode cut short "
                         "after them (thousands of layouts for the cost of a few hundred episodes; default "
                         "%(default)s)")
+    p.add_argument("--image-size", type=int, default=0,
+                   help="the tower's input size in pixels (default: the preset's); policies that load the VLM use it")
+    p.add_argument("--patch-size", type=int, default=0, help="the tower's patch size (default: the preset's)")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -31,10 +34,11 @@ def run(args) -> int:
 
     if min(args.episodes_per_task, args.steps, args.batch) < 1:
         raise EgolakeError("--episodes-per-task, --steps and --batch must be at least 1")
-    if args.views_per_episode < 0:
-        raise EgolakeError("--views-per-episode must be 0 (every 2 steps) or more")
+    if min(args.views_per_episode, args.image_size, args.patch_size) < 0:
+        raise EgolakeError("--views-per-episode, --image-size and --patch-size must be 0 (the default) or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
-                               views_per_episode=args.views_per_episode, steps=args.steps, batch=args.batch,
+                               views_per_episode=args.views_per_episode, image_size=args.image_size,
+                               patch_size=args.patch_size, steps=args.steps, batch=args.batch,
                                lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}

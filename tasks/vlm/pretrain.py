@@ -43,6 +43,8 @@ class VisionPretrainConfig:
     suite: str = "all"  # the evaluation suite whose scenes are rendered
     episodes_per_task: int = 10
     views_per_episode: int = 0  # 0: a view every 2 steps; k: k views at random steps (many layouts, cheaply)
+    image_size: int = 0  # the tower's input and patch size; 0: the preset's. A VLM keeps its own (config_for_vlm),
+    patch_size: int = 0  # so a finer grid reaches every policy that loads it
     steps: int = 1500
     batch: int = 64
     lr: float = 1e-3
@@ -97,7 +99,11 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     if out.exists():
         raise EgolakeError(f"{out} exists; choose a new --out folder")
     policy = preset(cfg.preset)
-    grid = policy.vision.image_size // policy.vision.patch_size
+    image_size, patch_size = cfg.image_size or policy.vision.image_size, cfg.patch_size or policy.vision.patch_size
+    if image_size % patch_size:
+        raise EgolakeError(f"image size {image_size} is not a multiple of the patch size {patch_size}")
+    policy = replace(policy, vision=replace(policy.vision, image_size=image_size, patch_size=patch_size))
+    grid = image_size // patch_size
     tasks = resolve_suite(cfg.suite)
     progress = on_progress or (lambda *_: None)
 
