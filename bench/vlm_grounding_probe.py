@@ -9,7 +9,9 @@ image position in each camera, on labelled expert episodes of the four-task suit
 
 Printed: per target, the RMS error on the fitted moments and on held-out later episodes, as a share of the
 target's own spread (1.0: the reader finds nothing; 0: exact), and on the held-out ones in pixels of the policy's
-image.
+image: all of them, those at an episode's first steps (the arm still at home, far from the food) and the later
+ones. Along the expert's episodes the gripper is over the food most of the time: a VLM that finds the food by
+finding the gripper is precise later and not at the start, where a policy has to decide where to go.
 
 Usage: MUJOCO_GL=egl python bench/vlm_grounding_probe.py [--vlm DIR] [--reader ridge|expert]
        [--episodes-per-task 8] [--seed 999] [--ridge 1] [--steps 1500]
@@ -39,6 +41,7 @@ from tasks.vlm.scene_views import CLASSES, render_views  # noqa: E402
 
 FIT_SHARE = 0.75  # of every task's episodes: the first fit the probe, the later ones test it
 TARGETS = [f"{o} {c} {a}" for o in ("food", "container") for c in ("third-person", "wrist") for a in ("x", "y")]
+START_STEPS = 4  # an episode's first control steps: the arm has not left home yet
 
 
 def views_prefix(model: Pi0, views) -> PrefixTable:
@@ -75,12 +78,14 @@ def splits(episode_index: np.ndarray) -> dict[str, np.ndarray]:
 def reader_errors(predicted: np.ndarray, y: np.ndarray, visible: np.ndarray,
                   episode_index: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
     """Per part ("fit", "held out") and target column, over moments where the object is in view: the RMS error
-    ("rms", in the targets' units) and that as a share of the target's spread there ("relative")."""
+    ("rms", in the targets' units) and that as a share of the target's spread there ("relative"); nan for a
+    target never in view there."""
     errors = {}
     for name, rows in splits(episode_index).items():
         residual, target, seen = predicted[rows] - y[rows], y[rows], visible[rows]
-        rms = np.array([np.sqrt(np.mean(residual[seen[:, j], j] ** 2)) for j in range(y.shape[1])])
-        spread = np.array([np.std(target[seen[:, j], j]) for j in range(y.shape[1])])
+        columns = [(residual[seen[:, j], j], target[seen[:, j], j]) for j in range(y.shape[1])]
+        rms = np.array([np.sqrt(np.mean(r ** 2)) if len(r) else np.nan for r, _ in columns])
+        spread = np.array([np.std(t) if len(t) else np.nan for _, t in columns])
         errors[name] = {"rms": rms, "relative": rms / np.maximum(spread, 1e-9)}
     return errors
 
@@ -163,13 +168,16 @@ def main() -> int:
         predicted = expert_predictions(model, table, y, seen, views.episode_index, args.steps)
         how = f"expert, {args.steps} steps"
     errors = reader_errors(predicted, y, seen, views.episode_index)
+    at_start = views.step < START_STEPS
+    start_rms, later_rms = (reader_errors(predicted[rows], y[rows], seen[rows], views.episode_index[rows])["held out"]["rms"]
+                    for rows in (np.flatnonzero(at_start), np.flatnonzero(~at_start)))
     print(f"{len(views.images)} moments of {args.episodes_per_task} episodes per task (seed {args.seed}) in "
           f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), {how}")
-    pixels = errors["held out"]["rms"] * cfg.vision.image_size / 2  # positions are in [-1, 1] of the image
-    print(f"{'target':24s} {'fit':>6s} {'held out':>9s} {'held out, px':>13s}")
+    half = cfg.vision.image_size / 2  # positions are in [-1, 1] of the image
+    print(f"{'target':24s} {'fit':>6s} {'held out':>9s} {'held out, px':>13s} {'at start':>9s} {'later':>6s}")
     for j, name in enumerate(TARGETS):
         print(f"{name:24s} {errors['fit']['relative'][j]:6.2f} {errors['held out']['relative'][j]:9.2f} "
-              f"{pixels[j]:13.1f}")
+              f"{errors['held out']['rms'][j] * half:13.1f} {start_rms[j] * half:9.1f} {later_rms[j] * half:6.1f}")
     return 0
 
 

@@ -16,7 +16,8 @@ from tasks.policy.model import VLM_RECORD, load_vlm
 from tasks.policy.train import TrainConfig, train
 from tasks.scene.assets import ALL_OBJECTS
 from tasks.vlm.pretrain import VisionPretrainConfig, grounding_targets, pretrain_vision
-from tasks.vlm.scene_views import BACKGROUND, CLASSES, ROBOT, _Segmenter, patch_labels, render_views
+from tasks.vlm.scene_views import (BACKGROUND, CLASSES, FREE_ARM_REACHED, FREE_ARM_REGION, ROBOT, _Segmenter,
+                                   move_arm_anywhere, patch_labels, render_views)
 
 
 def test_segmentation_names_the_objects_the_robot_and_background():
@@ -68,6 +69,47 @@ def test_views_at_random_steps_are_those_steps_of_the_same_episodes():
     assert checked >= 3
     again = render_views(tasks, 2, seed=5, image_size=32, grid=2, views_per_episode=3)
     np.testing.assert_array_equal(again.step, drawn.step)
+
+
+def test_a_free_arm_is_put_anywhere_over_the_table_pointing_down():
+    env = PickPlaceEnv(resolve_tasks("onion-bowl")[0], render_observations=False)
+    env.reset(seed=3)
+    objects_before = {name: env.object_pose(name)[0] for name in (env.task.food, env.task.container)}
+    _, home = env.ee_pose()
+    rng = np.random.default_rng(0)
+    reached = []
+    for _ in range(12):
+        move_arm_anywhere(env, rng)
+        position, mat = env.ee_pose()
+        reached.append(position)
+        assert all(low - FREE_ARM_REACHED <= x <= high + FREE_ARM_REACHED
+                   for x, (low, high) in zip(position, FREE_ARM_REGION))
+        assert mat[:, 2] @ home[:, 2] > 0.95  # the gripper's axis points down, as at home and when it grasps
+    reached = np.array(reached)
+    assert np.ptp(reached[:, 0]) > 0.25 and np.ptp(reached[:, 1]) > 0.4  # spread over the table, not one pose
+    for name, position in objects_before.items():  # kinematics only: nothing was stepped or pushed
+        np.testing.assert_allclose(env.object_pose(name)[0], position, atol=1e-6)
+    env.close()
+
+
+def test_free_arm_layouts_are_seen_at_their_start_and_the_others_as_before():
+    tasks = resolve_tasks("carrot-pot")
+    expert = render_views(tasks, 6, seed=5, image_size=32, grid=2, views_per_episode=2)
+    mixed = render_views(tasks, 6, seed=5, image_size=32, grid=2, views_per_episode=2, free_arm_share=0.5)
+    free = [e for e in range(6) if np.all(mixed.step[mixed.episode_index == e] == 0)
+            and np.sum(mixed.episode_index == e) == 2]
+    assert 1 <= len(free) <= 5
+    for episode in range(6):
+        rows = np.flatnonzero(mixed.episode_index == episode)
+        if episode in free:  # two poses of the arm in one layout: the robot's pixels moved, the layout did not
+            robot = mixed.labels[rows][:, 0, :, 0, ROBOT]
+            assert not np.allclose(robot[0], robot[1])
+            continue
+        before = np.flatnonzero(expert.episode_index == episode)
+        np.testing.assert_array_equal(mixed.step[rows], expert.step[before])
+        np.testing.assert_array_equal(mixed.images[rows], expert.images[before])
+    with pytest.raises(ValueError, match="views_per_episode"):
+        render_views(tasks, 1, seed=5, image_size=32, grid=2, free_arm_share=0.5)
 
 
 @pytest.fixture(scope="module")

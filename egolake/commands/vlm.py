@@ -16,6 +16,10 @@ def register(sub) -> None:
                    help="0: a view every 2 steps of each episode; k: k views at random steps, the episode cut short "
                         "after them (thousands of layouts for the cost of a few hundred episodes; default "
                         "%(default)s)")
+    p.add_argument("--free-arm-share", type=float, default=0.0,
+                   help="with --views-per-episode k: the share of layouts seen instead k times at their start with the "
+                        "arm at random poses over the table, so that the VLM cannot find the food by finding the "
+                        "gripper that the expert keeps over it (default %(default)s)")
     p.add_argument("--image-size", type=int, default=0,
                    help="the tower's input size in pixels (default: the preset's); policies that load the VLM use it")
     p.add_argument("--patch-size", type=int, default=0, help="the tower's patch size (default: the preset's)")
@@ -36,8 +40,12 @@ def run(args) -> int:
         raise EgolakeError("--episodes-per-task, --steps and --batch must be at least 1")
     if min(args.views_per_episode, args.image_size, args.patch_size) < 0:
         raise EgolakeError("--views-per-episode, --image-size and --patch-size must be 0 (the default) or more")
+    if not 0 <= args.free_arm_share <= 1 or (args.free_arm_share and not args.views_per_episode):
+        raise EgolakeError(f"--free-arm-share {args.free_arm_share:g}: give a share in [0, 1], with "
+                           "--views-per-episode 1 or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
-                               views_per_episode=args.views_per_episode, image_size=args.image_size,
+                               views_per_episode=args.views_per_episode, free_arm_share=args.free_arm_share,
+                               image_size=args.image_size,
                                patch_size=args.patch_size, steps=args.steps, batch=args.batch,
                                lr=args.lr, seed=args.seed)
     with Progress() as progress:

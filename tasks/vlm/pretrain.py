@@ -43,6 +43,7 @@ class VisionPretrainConfig:
     suite: str = "all"  # the evaluation suite whose scenes are rendered
     episodes_per_task: int = 10
     views_per_episode: int = 0  # 0: a view every 2 steps; k: k views at random steps (many layouts, cheaply)
+    free_arm_share: float = 0.0  # with k > 0: the share of layouts seen at their start with the arm anywhere
     image_size: int = 0  # the tower's input and patch size; 0: the preset's. A VLM keeps its own (config_for_vlm),
     patch_size: int = 0  # so a finer grid reaches every policy that loads it
     steps: int = 1500
@@ -116,7 +117,7 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
         progress("render", rendered, cfg.episodes_per_task * len(tasks))
 
     views = render_views(tasks, cfg.episodes_per_task, cfg.seed, policy.vision.image_size, grid, one_episode,
-                         cfg.views_per_episode)
+                         cfg.views_per_episode, cfg.free_arm_share)
     render_s = time.perf_counter() - start
     images = torch.from_numpy(to_model_images(views.images))  # (N, cameras, 3, S, S)
     labels = torch.from_numpy(views.labels)

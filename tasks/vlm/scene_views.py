@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from tasks.evaluate.env import CAMERAS, PickPlaceEnv
-from tasks.evaluate.expert import ExpertNoise, ScriptedExpert
+from tasks.evaluate.expert import ExpertNoise, ScriptedExpert, rot_z
 from tasks.evaluate.rollout import rollout_seed
 from tasks.evaluate.task import Task
 from tasks.policy.data import resize_frames
@@ -29,6 +29,10 @@ ROBOT_ROOT = "robot_base"
 RENDER_SIZE = 224  # the env's observation size: views are rendered as observations are, then resized
 EVERY = 2  # steps between two views of an episode (neighbouring control steps look nearly the same)
 EPISODE_STEPS = 40  # an expert episode's length, about: where views at random steps are drawn
+# where a free arm's end effector is put (x, y, z in m): over the whole table, wider than the objects' region, from
+# just above the foods to well above the containers
+FREE_ARM_REGION = ((0.2, 0.75), (-0.4, 0.4), (0.05, 0.3))
+FREE_ARM_TRIES, FREE_ARM_SOLVES, FREE_ARM_REACHED = 10, 5, 0.01
 
 
 @dataclass
@@ -87,20 +91,63 @@ class _Segmenter:
         return np.where(geom_ids >= 0, self.classes[np.clip(geom_ids, 0, None)], BACKGROUND)
 
 
+def move_arm_anywhere(env: PickPlaceEnv, rng: np.random.Generator) -> None:
+    """Put the end effector at a random point of FREE_ARM_REGION, pointing down at a random yaw, by inverse
+    kinematics and forward kinematics only: a pose to be seen, not a step of the physics. A point the solver does
+    not reach within FREE_ARM_REACHED is drawn again."""
+    start, (_, down) = env.data.qpos.copy(), env.ee_pose()
+    for _ in range(FREE_ARM_TRIES):
+        target = np.array([rng.uniform(low, high) for low, high in FREE_ARM_REGION])
+        target_mat = rot_z(rng.uniform(-np.pi / 2, np.pi / 2)) @ down
+        qpos = start.copy()
+        for _ in range(FREE_ARM_SOLVES):  # one solve's iterations do not reach across the table from home
+            qpos[env.arm_qpos] = env.ik.solve(qpos, target, target_mat)
+        env.data.qpos[:] = qpos
+        mujoco.mj_forward(env.model, env.data)
+        if np.linalg.norm(env.ee_pose()[0] - target) < FREE_ARM_REACHED:
+            return
+
+
 def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_size: int, grid: int,
-                 on_episode: Callable[[], None] | None = None, views_per_episode: int = 0) -> SceneViews:
+                 on_episode: Callable[[], None] | None = None, views_per_episode: int = 0,
+                 free_arm_share: float = 0.0) -> SceneViews:
     """Views of `episodes_per_task` scripted-expert episodes per task (each in its own layout): every EVERY-th
     step, or, with `views_per_episode` k > 0, at up to k steps drawn at random (seeded by the episode) among the
     first EPISODE_STEPS, the episode cut short after the last of them. One view of each of many layouts costs a
     few physics steps and one render instead of a whole rendered episode, and a tower trained on thousands of
-    layouts must locate the objects instead of telling a few hundred layouts apart (docs/experiments.md)."""
+    layouts must locate the objects instead of telling a few hundred layouts apart (docs/experiments.md).
+
+    With `free_arm_share` p (and k > 0), a share p of the layouts (drawn by the episode's seed) is seen instead k
+    times at its start, the arm each time at a random pose over the table (`move_arm_anywhere`): along the
+    expert's episodes the gripper is over the food most of the time, and a VLM trained only on those finds the
+    food by finding the gripper, which tells a policy nothing about where to go."""
+    if free_arm_share and not views_per_episode:
+        raise ValueError("a free arm's views need views_per_episode > 0")
     images, labels, task_index, episode_index, steps = [], [], [], [], []
+
+    def view(env: PickPlaceEnv, segment: _Segmenter, index: int, episode: int, step: int) -> None:
+        observation = env.observation(images=True)
+        frames = torch.from_numpy(np.stack([observation[c] for c in env.cameras])).permute(0, 3, 1, 2)
+        images.append(resize_frames(frames.float() / 255.0, image_size))
+        labels.append(np.stack([patch_labels(segment(env, camera), grid) for camera in env.cameras]))
+        task_index.append(index)
+        episode_index.append(episode)
+        steps.append(step)
+
     for index, task in enumerate(tasks):
         env = PickPlaceEnv(task, image_size=RENDER_SIZE, render_observations=False)
         segment = _Segmenter(env)
         for episode in range(episodes_per_task):
             episode_seed = rollout_seed(seed, task.name, episode)
             env.reset(seed=episode_seed)
+            arm_rng = np.random.default_rng([episode_seed, 2])
+            if free_arm_share and arm_rng.random() < free_arm_share:
+                for _ in range(views_per_episode):
+                    move_arm_anywhere(env, arm_rng)
+                    view(env, segment, index, episode, 0)
+                if on_episode:
+                    on_episode()
+                continue
             expert = ScriptedExpert(ExpertNoise())
             expert.reset(env, episode_seed)
             if views_per_episode:
@@ -114,13 +161,7 @@ def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_siz
                 else:
                     due = not done and step % EVERY == 0
                 if due:
-                    observation = env.observation(images=True)
-                    frames = torch.from_numpy(np.stack([observation[c] for c in env.cameras])).permute(0, 3, 1, 2)
-                    images.append(resize_frames(frames.float() / 255.0, image_size))
-                    labels.append(np.stack([patch_labels(segment(env, camera), grid) for camera in env.cameras]))
-                    task_index.append(index)
-                    episode_index.append(episode)
-                    steps.append(step)
+                    view(env, segment, index, episode, step)
                 if done or (views_per_episode and step == last):
                     break
                 _, _, terminated, truncated, _ = env.step(expert.act())
