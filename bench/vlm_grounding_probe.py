@@ -175,9 +175,13 @@ def main() -> int:
           f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), {how}")
     half = cfg.vision.image_size / 2  # positions are in [-1, 1] of the image
     print(f"{'target':24s} {'fit':>6s} {'held out':>9s} {'held out, px':>13s} {'at start':>9s} {'later':>6s}")
+
+    def pixels(rms: float, width: int) -> str:  # "-": never in view at those moments
+        return f"{rms * half:{width}.1f}" if np.isfinite(rms) else f"{'-':>{width}s}"
+
     for j, name in enumerate(TARGETS):
         print(f"{name:24s} {errors['fit']['relative'][j]:6.2f} {errors['held out']['relative'][j]:9.2f} "
-              f"{errors['held out']['rms'][j] * half:13.1f} {start_rms[j] * half:9.1f} {later_rms[j] * half:6.1f}")
+              f"{pixels(errors['held out']['rms'][j], 13)} {pixels(start_rms[j], 9)} {pixels(later_rms[j], 6)}")
     return 0
 
 

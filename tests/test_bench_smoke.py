@@ -78,7 +78,7 @@ SMOKE = {
         ["--preset", "tiny", "--reader", "expert", "--episodes-per-task", "2", "--steps", "5"],
         [r"^\d+ moments of 2 episodes per task .* expert, 5 steps$",
          rf"^food third-person x +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}$",
-         rf"^container wrist y +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}$"]),
+         rf"^container wrist y +{NUMBER} +{NUMBER} +{NUMBER} +(?:{NUMBER}|-) +(?:{NUMBER}|-)$"]),
     "train_speed.py": (
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
         [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +{NUMBER} "
