@@ -169,8 +169,9 @@ def main() -> int:
         how = f"expert, {args.steps} steps"
     errors = reader_errors(predicted, y, seen, views.episode_index)
     at_start = views.step < START_STEPS
-    start_rms, later_rms = (reader_errors(predicted[rows], y[rows], seen[rows], views.episode_index[rows])["held out"]["rms"]
-                    for rows in (np.flatnonzero(at_start), np.flatnonzero(~at_start)))
+    start_rms, later_rms = (
+        reader_errors(predicted[rows], y[rows], seen[rows], views.episode_index[rows])["held out"]["rms"]
+        for rows in (np.flatnonzero(at_start), np.flatnonzero(~at_start)))
     print(f"{len(views.images)} moments of {args.episodes_per_task} episodes per task (seed {args.seed}) in "
           f"{time.perf_counter() - start:.0f} s; RMS error / target spread (1.0 = no information), {how}")
     half = cfg.vision.image_size / 2  # positions are in [-1, 1] of the image

@@ -45,9 +45,8 @@ def run(args) -> int:
                            "--views-per-episode 1 or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
                                views_per_episode=args.views_per_episode, free_arm_share=args.free_arm_share,
-                               image_size=args.image_size,
-                               patch_size=args.patch_size, steps=args.steps, batch=args.batch,
-                               lr=args.lr, seed=args.seed)
+                               image_size=args.image_size, patch_size=args.patch_size, steps=args.steps,
+                               batch=args.batch, lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}
 

@@ -94,7 +94,8 @@ class _Segmenter:
 def move_arm_anywhere(env: PickPlaceEnv, rng: np.random.Generator) -> None:
     """Put the end effector at a random point of FREE_ARM_REGION, pointing down at a random yaw, by inverse
     kinematics and forward kinematics only: a pose to be seen, not a step of the physics. A point the solver does
-    not reach within FREE_ARM_REACHED is drawn again."""
+    not reach within FREE_ARM_REACHED is drawn again; after FREE_ARM_TRIES the last pose reached is kept (the arm
+    is still over the table, only not where drawn)."""
     start, (_, down) = env.data.qpos.copy(), env.ee_pose()
     for _ in range(FREE_ARM_TRIES):
         target = np.array([rng.uniform(low, high) for low, high in FREE_ARM_REGION])
@@ -140,8 +141,8 @@ def render_views(tasks: list[Task], episodes_per_task: int, seed: int, image_siz
         for episode in range(episodes_per_task):
             episode_seed = rollout_seed(seed, task.name, episode)
             env.reset(seed=episode_seed)
-            arm_rng = np.random.default_rng([episode_seed, 2])
-            if free_arm_share and arm_rng.random() < free_arm_share:
+            arm_rng = np.random.default_rng([episode_seed, 2]) if free_arm_share else None
+            if arm_rng is not None and arm_rng.random() < free_arm_share:
                 for _ in range(views_per_episode):
                     move_arm_anywhere(env, arm_rng)
                     view(env, segment, index, episode, 0)
