@@ -175,3 +175,48 @@ def test_train_vision_trains_the_vision_tower_only(tmp_path):
     saved = ckpt_io.trained_state(model)
     assert any(k.startswith("vlm.model.vision_tower.") for k in saved)
     assert not any(k.startswith("vlm.model.language_model.") for k in saved)
+
+
+def test_a_conv_stem_turns_pixels_into_the_same_patch_grid_and_survives_a_save(tmp_path):
+    """The hybrid tower: stride-2 convolutions down to the patch grid instead of one linear map of each patch, with
+    the same tokens per image; saved with save_pretrained and loaded back (transformers does not know the stem), it
+    gives the same features; the config it loads with says 'conv'."""
+    from dataclasses import replace
+
+    from egolake.errors import EgolakeError
+    from tasks.policy.model import ConvStem, config_for_vlm, load_vlm
+
+    tiny = preset("tiny")
+    cfg = replace(tiny, vision=replace(tiny.vision, stem="conv"))
+    torch.manual_seed(0)
+    model = Pi0(cfg)
+    stem = model.vlm.model.vision_tower.vision_model.embeddings.patch_embedding
+    assert isinstance(stem, ConvStem)
+    assert [m.stride for m in stem.layers if isinstance(m, torch.nn.Conv2d)] == [(2, 2)] * 3 + [(1, 1)]  # 32 px / 8
+    pixels = torch.rand(2, 3, 32, 32) * 2 - 1
+    features = model.vlm.model.vision_tower(pixel_values=pixels).last_hidden_state
+    assert features.shape == (2, cfg.vision.tokens_per_image, cfg.vision.hidden_size) == (2, 16, 32)
+    model.vlm.save_pretrained(tmp_path / "vlm")
+    loaded = load_vlm(str(tmp_path / "vlm"))
+    assert torch.equal(loaded.model.vision_tower(pixel_values=pixels).last_hidden_state, features)
+    assert config_for_vlm(tiny, loaded, str(tmp_path / "vlm")).vision.stem == "conv"
+    assert np.isfinite(Pi0(config_for_vlm(tiny, loaded, "x"), vlm=loaded).loss(random_batch(cfg)).item())
+    with pytest.raises(EgolakeError, match="power of two, not 14"):
+        ConvStem(14, 32)
+
+
+def test_a_conv_stem_vlm_without_its_stem_weights_is_refused(tmp_path):
+    from dataclasses import replace
+
+    from safetensors.torch import load_file, save_file
+
+    from egolake.errors import EgolakeError
+    from tasks.policy.model import load_vlm
+
+    tiny = preset("tiny")
+    Pi0(replace(tiny, vision=replace(tiny.vision, stem="conv"))).vlm.save_pretrained(tmp_path / "vlm")
+    weights = tmp_path / "vlm" / "model.safetensors"
+    save_file({k: v for k, v in load_file(weights).items() if "patch_embedding.layers.6." not in k}, weights,
+              metadata={"format": "pt"})
+    with pytest.raises(EgolakeError, match=r"conv stem, but its weights lack layers\.6\.bias, layers\.6\.weight"):
+        load_vlm(str(tmp_path / "vlm"))

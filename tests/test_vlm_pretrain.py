@@ -186,6 +186,24 @@ def test_a_finer_grid_is_the_vlms_own_and_its_policies_train_on_it(tmp_path):
                         tmp_path / "odd")
 
 
+def test_a_conv_stem_vlm_is_pretrained_saved_and_kept_by_the_policies_on_it(tmp_path):
+    from tasks.policy.model import ConvStem
+
+    out = tmp_path / "conv-vlm"
+    pretrain_vision(VisionPretrainConfig(preset="tiny", suite="aloha", episodes_per_task=1, views_per_episode=2,
+                                         stem="conv", steps=2, batch=4), out)
+    vlm = load_vlm(str(out))
+    stem = vlm.model.vision_tower.vision_model.embeddings.patch_embedding
+    assert isinstance(stem, ConvStem) and json.loads((out / VLM_RECORD).read_text())["settings"]["stem"] == "conv"
+    data = make_dataset(tmp_path / "demos", episodes=2, frames=8, cameras=2, state_dim=7, action_dim=7)
+    trained = train(TrainConfig(data=[str(data)], out=str(tmp_path / "run"), preset="tiny", vlm=str(out), steps=2,
+                                batch=4, lr=1e-3, workers=0, chunk=6))
+    model, saved = ckpt_io.load_model(trained.checkpoints[-1].path)
+    assert saved.config.vision.stem == "conv"
+    policy_stem = model.vlm.model.vision_tower.vision_model.embeddings.patch_embedding
+    assert all(torch.equal(a, b) for a, b in zip(policy_stem.state_dict().values(), stem.state_dict().values()))
+
+
 def test_a_broken_vlm_record_names_its_file_and_field(tiny_vlm, tmp_path):
     import shutil
 

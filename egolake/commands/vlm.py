@@ -23,6 +23,10 @@ def register(sub) -> None:
     p.add_argument("--image-size", type=int, default=0,
                    help="the tower's input size in pixels (default: the preset's); policies that load the VLM use it")
     p.add_argument("--patch-size", type=int, default=0, help="the tower's patch size (default: the preset's)")
+    p.add_argument("--stem", choices=["patch", "conv"], default=None,
+                   help="how pixels become patch tokens: SigLIP's linear embedding of each patch, or stride-2 "
+                        "convolutions down to the patch grid, which keep a small object's pixels (default: the "
+                        "preset's)")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -45,7 +49,7 @@ def run(args) -> int:
                            "--views-per-episode 1 or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
                                views_per_episode=args.views_per_episode, free_arm_share=args.free_arm_share,
-                               image_size=args.image_size, patch_size=args.patch_size, steps=args.steps,
+                               image_size=args.image_size, patch_size=args.patch_size, stem=args.stem, steps=args.steps,
                                batch=args.batch, lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}

@@ -23,6 +23,9 @@ class VisionConfig:
     num_layers: int
     num_heads: int
     intermediate_size: int
+    # How pixels become patch tokens: 'patch' (SigLIP's linear embedding of each patch) or 'conv' (a hybrid ViT's
+    # stride-2 convolutions down to the patch grid, tasks/policy/model.py ConvStem)
+    stem: str = "patch"
 
     @property
     def tokens_per_image(self) -> int:

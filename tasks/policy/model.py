@@ -18,11 +18,14 @@ import json
 import math
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from safetensors import safe_open
 from torch import nn
 from transformers import GemmaConfig, PaliGemmaConfig, PaliGemmaForConditionalGeneration
+from transformers.utils import logging as transformers_logging
 from transformers.models.gemma.modeling_gemma import (
     GemmaDecoderLayer,
     GemmaRMSNorm,
@@ -36,6 +39,8 @@ from tasks.policy.config import PolicyConfig, StackConfig, VisionConfig
 
 PREFIX, STATE, ACTIONS = 0, 1, 2  # attention blocks
 TIME_MIN_PERIOD, TIME_MAX_PERIOD = 4e-3, 4.0
+STEM_KEY = "egolake_stem"  # in the vision config: how pixels become patch tokens (VisionConfig.stem)
+STEMS = ("patch", "conv")
 
 
 def gemma_config(stack: StackConfig, vocab_size: int) -> GemmaConfig:
@@ -47,12 +52,61 @@ def gemma_config(stack: StackConfig, vocab_size: int) -> GemmaConfig:
 
 def paligemma_config(cfg: PolicyConfig) -> PaliGemmaConfig:
     v = cfg.vision
+    # STEM_KEY is not SigLIP's; transformers keeps it in config.json, so a saved VLM says how to rebuild its stem
     vision = dict(model_type="siglip_vision_model", hidden_size=v.hidden_size, intermediate_size=v.intermediate_size,
                   num_hidden_layers=v.num_layers, num_attention_heads=v.num_heads, patch_size=v.patch_size,
-                  image_size=v.image_size, projection_dim=cfg.lm.width)
+                  image_size=v.image_size, projection_dim=cfg.lm.width, **{STEM_KEY: v.stem})
     text = gemma_config(cfg.lm, cfg.vocab_size).to_dict()
     return PaliGemmaConfig(vision_config=vision, text_config=text, projection_dim=cfg.lm.width,
                            hidden_size=cfg.lm.width, vocab_size=cfg.vocab_size, image_token_index=cfg.vocab_size - 1)
+
+
+class ConvStem(nn.Module):
+    """A hybrid ViT's stem in place of SigLIP's linear patch embedding: 3 x 3 stride-2 convolutions from the image
+    down to the patch grid, then a 1 x 1 one to the tower's width (Xiao et al. 2021, "Early convolutions help
+    transformers see better"). At 96 px the food is 3-6 pixels across, a sliver of its 16-pixel patch: one linear map
+    of the patch's pixels mixes it with the table, where the convolutions find it first and then pass on where it is
+    in the patch (docs/experiments.md, session 19)."""
+
+    def __init__(self, patch_size: int, width: int, channels: int = 32):
+        super().__init__()
+        halvings = patch_size.bit_length() - 1
+        if patch_size != 1 << halvings:
+            raise EgolakeError(f"the conv stem halves the image down to the patch grid, so the patch size must be a "
+                               f"power of two, not {patch_size}")
+        widths = [3] + [min(width, channels << i) for i in range(halvings)]
+        layers: list[nn.Module] = []
+        for c_in, c_out in zip(widths, widths[1:]):
+            layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.GELU()]
+        self.layers = nn.Sequential(*layers, nn.Conv2d(widths[-1], width, 1))
+
+    @property
+    def weight(self) -> torch.Tensor:  # SiglipVisionEmbeddings casts its input to this tensor's dtype
+        return self.layers[-1].weight
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        return self.layers(pixels)
+
+
+def vision_stem(config: PaliGemmaConfig) -> str:
+    stem = getattr(config.vision_config, STEM_KEY, "patch")
+    if stem not in STEMS:
+        raise EgolakeError(f"vision stem '{stem}' unknown; choose from {', '.join(STEMS)}")
+    return stem
+
+
+def install_stem(vlm: PaliGemmaForConditionalGeneration) -> PaliGemmaForConditionalGeneration:
+    """Put the stem the VLM's config names into its vision tower (SigLIP's own linear embedding is 'patch')."""
+    if vision_stem(vlm.config) == "conv":
+        v = vlm.config.vision_config
+        embeddings = vlm.model.vision_tower.vision_model.embeddings
+        embeddings.patch_embedding = ConvStem(v.patch_size, v.hidden_size).to(embeddings.position_embedding.weight)
+    return vlm
+
+
+def build_vlm(cfg: PolicyConfig) -> PaliGemmaForConditionalGeneration:
+    """A randomly initialized VLM of the preset."""
+    return install_stem(PaliGemmaForConditionalGeneration(paligemma_config(cfg)))
 
 
 def time_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -72,7 +126,7 @@ class Pi0(nn.Module):
     def __init__(self, cfg: PolicyConfig, vlm: PaliGemmaForConditionalGeneration | None = None):
         super().__init__()
         self.cfg = cfg
-        self.vlm = vlm if vlm is not None else PaliGemmaForConditionalGeneration(paligemma_config(cfg))
+        self.vlm = vlm if vlm is not None else build_vlm(cfg)
         self.vlm.requires_grad_(False)
         if cfg.train_vision:
             self.vlm.model.vision_tower.requires_grad_(True)
@@ -260,11 +314,32 @@ def saved_tokenizer(path: str) -> str:
 
 
 def load_vlm(path: str, dtype: torch.dtype = torch.float32) -> PaliGemmaForConditionalGeneration:
-    """A PaliGemma saved with save_pretrained (weights and config.json) in a local folder; nothing downloads."""
+    """A PaliGemma saved with save_pretrained (weights and config.json) in a local folder; nothing downloads. A conv
+    stem (ConvStem), which transformers does not know, is rebuilt from the config and its weights read by name."""
     try:
-        return PaliGemmaForConditionalGeneration.from_pretrained(path, local_files_only=True, dtype=dtype)
+        config = PaliGemmaConfig.from_pretrained(path, local_files_only=True)
     except OSError as exc:
         raise EgolakeError(f"--vlm {path}: no PaliGemma saved there ({exc})") from exc
+    if vision_stem(config) == "patch":
+        return PaliGemmaForConditionalGeneration.from_pretrained(path, local_files_only=True, dtype=dtype)
+    verbosity = transformers_logging.get_verbosity()
+    transformers_logging.set_verbosity_error()  # it would warn of the stem's weights, which are read below
+    try:
+        vlm = PaliGemmaForConditionalGeneration.from_pretrained(path, local_files_only=True, dtype=dtype)
+    finally:
+        transformers_logging.set_verbosity(verbosity)
+    stem = install_stem(vlm).model.vision_tower.vision_model.embeddings.patch_embedding
+    marker = "embeddings.patch_embedding."
+    saved = {}
+    for file in sorted(Path(path).glob("*.safetensors")):
+        with safe_open(str(file), "pt") as tensors:
+            saved.update({key.split(marker, 1)[1]: tensors.get_tensor(key) for key in tensors.keys() if marker in key})
+    missing = sorted(set(stem.state_dict()) - set(saved))
+    if missing:
+        raise EgolakeError(f"--vlm {path}: its config names a conv stem, but its weights lack {', '.join(missing)}; "
+                           f"remake the VLM with `egolake vlm-pretrain`")
+    stem.load_state_dict({key: saved[key] for key in stem.state_dict()})
+    return vlm.to(dtype)
 
 
 def config_for_vlm(cfg: PolicyConfig, vlm: PaliGemmaForConditionalGeneration, path: str) -> PolicyConfig:
@@ -275,7 +350,7 @@ def config_for_vlm(cfg: PolicyConfig, vlm: PaliGemmaForConditionalGeneration, pa
         cfg, vlm_path=path, tokenizer=saved_tokenizer(path), vocab_size=t.vocab_size,
         vision=VisionConfig(image_size=v.image_size, patch_size=v.patch_size, hidden_size=v.hidden_size,
                             num_layers=v.num_hidden_layers, num_heads=v.num_attention_heads,
-                            intermediate_size=v.intermediate_size),
+                            intermediate_size=v.intermediate_size, stem=vision_stem(vlm.config)),
         lm=StackConfig(width=t.hidden_size, mlp=t.intermediate_size, depth=t.num_hidden_layers,
                        num_heads=t.num_attention_heads, num_kv_heads=t.num_key_value_heads, head_dim=t.head_dim),
     )

@@ -46,6 +46,7 @@ class VisionPretrainConfig:
     free_arm_share: float = 0.0  # with k > 0: the share of layouts seen at their start with the arm anywhere
     image_size: int = 0  # the tower's input and patch size; 0: the preset's. A VLM keeps its own (config_for_vlm),
     patch_size: int = 0  # so a finer grid reaches every policy that loads it
+    stem: str | None = None  # 'patch' or 'conv' (VisionConfig.stem); None: the preset's. Kept by the VLM as well
     steps: int = 1500
     batch: int = 64
     lr: float = 1e-3
@@ -103,7 +104,8 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     image_size, patch_size = cfg.image_size or policy.vision.image_size, cfg.patch_size or policy.vision.patch_size
     if image_size % patch_size:
         raise EgolakeError(f"image size {image_size} is not a multiple of the patch size {patch_size}")
-    policy = replace(policy, vision=replace(policy.vision, image_size=image_size, patch_size=patch_size))
+    policy = replace(policy, vision=replace(policy.vision, image_size=image_size, patch_size=patch_size,
+                                            stem=cfg.stem or policy.vision.stem))
     grid = image_size // patch_size
     tasks = resolve_suite(cfg.suite)
     progress = on_progress or (lambda *_: None)
