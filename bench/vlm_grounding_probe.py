@@ -37,11 +37,10 @@ from tasks.policy.data import PrefixTable, prefix_table_of, to_model_images  # n
 from tasks.policy.model import Pi0, config_for_vlm, load_vlm  # noqa: E402
 from tasks.policy.tokenizer import make_tokenizer  # noqa: E402
 from tasks.vlm.pretrain import grounding_targets  # noqa: E402
-from tasks.vlm.scene_views import CLASSES, render_views  # noqa: E402
+from tasks.vlm.scene_views import CLASSES, HOME_STEPS, render_views  # noqa: E402
 
 FIT_SHARE = 0.75  # of every task's episodes: the first fit the probe, the later ones test it
 TARGETS = [f"{o} {c} {a}" for o in ("food", "container") for c in ("third-person", "wrist") for a in ("x", "y")]
-START_STEPS = 4  # an episode's first control steps: the arm has not left home yet
 
 
 def views_prefix(model: Pi0, views) -> PrefixTable:
@@ -168,7 +167,7 @@ def main() -> int:
         predicted = expert_predictions(model, table, y, seen, views.episode_index, args.steps)
         how = f"expert, {args.steps} steps"
     errors = reader_errors(predicted, y, seen, views.episode_index)
-    at_start = views.step < START_STEPS
+    at_start = views.step < HOME_STEPS
     start_rms, later_rms = (
         reader_errors(predicted[rows], y[rows], seen[rows], views.episode_index[rows])["held out"]["rms"]
         for rows in (np.flatnonzero(at_start), np.flatnonzero(~at_start)))

@@ -79,6 +79,13 @@ SMOKE = {
         [r"^\d+ moments of 2 episodes per task .* expert, 5 steps$",
          rf"^food third-person x +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}$",
          rf"^container wrist y +{NUMBER} +{NUMBER} +{NUMBER} +(?:{NUMBER}|-) +(?:{NUMBER}|-)$"]),
+    "tower_localization.py": (
+        ["--preset", "tiny", "--layouts-per-task", "2", "--test-episodes-per-task", "1", "--steps", "3",
+         "--batch", "4"],
+        [r"^8 training views of 2 layouts per task and \d+ test moments \(\d+ at start\) .* tiny tower, 3 steps "
+         r"at batch 4$",
+         rf"^patch +{NUMBER} +{NUMBER}(?: +{NUMBER}){{6}} +1\.00 +1\.00$",
+         rf"^conv +{NUMBER} +{NUMBER}(?: +{NUMBER}){{6}} +{NUMBER} +{NUMBER}$"]),
     "train_speed.py": (
         ["--presets", "tiny", "--batch", "1", "--steps", "1"],
         [rf"^tiny +{NUMBER} / {NUMBER} +{NUMBER} +{NUMBER} +{NUMBER}% +{NUMBER}% +{NUMBER} +{NUMBER}x +{NUMBER} "

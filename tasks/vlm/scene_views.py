@@ -33,6 +33,7 @@ EPISODE_STEPS = 40  # an expert episode's length, about: where views at random s
 # just above the foods to well above the containers
 FREE_ARM_REGION = ((0.2, 0.75), (-0.4, 0.4), (0.05, 0.3))
 FREE_ARM_TRIES, FREE_ARM_SOLVES, FREE_ARM_REACHED = 10, 5, 0.01
+HOME_STEPS = 4  # an expert episode's first control steps: its arm has not left home yet
 
 
 @dataclass
