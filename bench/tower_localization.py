@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from rich.progress import Progress
 from torch import nn
 
@@ -35,28 +34,10 @@ from tasks.evaluate.task import resolve_suite  # noqa: E402
 from tasks.policy.config import preset  # noqa: E402
 from tasks.policy.data import to_model_images  # noqa: E402
 from tasks.policy.model import STEMS, build_vlm  # noqa: E402
-from tasks.vlm.pretrain import grounding_targets  # noqa: E402
+from tasks.vlm.pretrain import SpatialSoftmax, grounding_targets  # noqa: E402
 from tasks.vlm.scene_views import CLASSES, HOME_STEPS, SceneViews, render_views  # noqa: E402
 
 THIRD_PERSON = 0  # the camera slot read
-
-
-class SpatialSoftmax(nn.Module):
-    """Per object, a softmax over the tokens of a logit each, times the token's patch centre plus its offset."""
-
-    def __init__(self, width: int, grid: int, objects: int):
-        super().__init__()
-        self.objects, self.grid = objects, grid
-        self.head = nn.Linear(width, objects * 3)
-        centres = (torch.arange(grid) + 0.5) * 2 / grid - 1  # patch centres in image coordinates [-1, 1]
-        y, x = torch.meshgrid(centres, centres, indexing="ij")
-        self.register_buffer("centres", torch.stack([x.flatten(), y.flatten()], -1))  # (tokens, 2), row-major
-
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        out = self.head(tokens).unflatten(-1, (self.objects, 3))  # (B, tokens, objects, 3)
-        weight = F.softmax(out[..., 0], dim=1)
-        position = self.centres[None, :, None] + torch.tanh(out[..., 1:]) / self.grid
-        return (weight[..., None] * position).sum(1)  # (B, objects, 2)
 
 
 def food_targets(views: SceneViews, foods: list[str]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

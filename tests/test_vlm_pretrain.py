@@ -15,7 +15,7 @@ from tasks.policy import checkpoint as ckpt_io
 from tasks.policy.model import VLM_RECORD, load_vlm
 from tasks.policy.train import TrainConfig, train
 from tasks.scene.assets import ALL_OBJECTS
-from tasks.vlm.pretrain import VisionPretrainConfig, grounding_targets, pretrain_vision
+from tasks.vlm.pretrain import SpatialSoftmax, VisionPretrainConfig, grounding_targets, pretrain_vision
 from tasks.vlm.scene_views import (BACKGROUND, CLASSES, FREE_ARM_REACHED, FREE_ARM_REGION, ROBOT, _Segmenter,
                                    move_arm_anywhere, patch_labels, render_views)
 
@@ -115,19 +115,22 @@ def test_free_arm_layouts_are_seen_at_their_start_and_the_others_as_before():
 @pytest.fixture(scope="module")
 def tiny_vlm(tmp_path_factory):
     out = tmp_path_factory.mktemp("vlm") / "tiny-vlm"
-    cfg = VisionPretrainConfig(preset="tiny", suite="aloha", episodes_per_task=1, steps=60, batch=16, lr=3e-3)
+    cfg = VisionPretrainConfig(preset="tiny", suite="aloha", episodes_per_task=1, locate=True, steps=60, batch=16,
+                               lr=3e-3)
     return out, pretrain_vision(cfg, out)
 
 
 def test_pretraining_learns_the_views_and_saves_a_loadable_vlm(tiny_vlm):
     out, result = tiny_vlm
     assert result.episodes == 4 and result.views > 25  # moments every 2 steps of four expert episodes
-    (_, first_class, first_position, first_grounding), (_, last_class, last_position, last_grounding) = (
-        result.val_loss[0], result.val_loss[-1])
+    first, last = result.val_loss[0], result.val_loss[-1]
+    (_, first_class, first_position, first_grounding, first_locating) = first
+    (_, last_class, last_position, last_grounding, last_locating) = last
     assert last_class < 0.5 * first_class  # from a random tower's guess towards the labels' own entropy
     assert last_class > result.label_entropy - 1e-6
     assert last_position < first_position and result.position_rms < 0.5
     assert last_grounding < first_grounding
+    assert 0 < last_locating < first_locating
     assert not (out.parent / "tiny-vlm.partial").exists()
     record = json.loads((out / VLM_RECORD).read_text())
     assert record["tokenizer"] == "bytes" and record["classes"] == list(CLASSES)
@@ -136,6 +139,19 @@ def test_pretraining_learns_the_views_and_saves_a_loadable_vlm(tiny_vlm):
     assert vlm.config.vision_config.image_size == 32  # the tiny preset's tower
     with pytest.raises(Exception, match="exists"):
         pretrain_vision(VisionPretrainConfig(preset="tiny", episodes_per_task=1, steps=1), out)
+
+
+def test_the_spatial_softmax_reads_the_token_that_stands_out_and_its_offset():
+    readout = SpatialSoftmax(width=2, grid=2, objects=1)
+    with torch.no_grad():
+        readout.head.weight.zero_()
+        readout.head.bias.zero_()
+        readout.head.weight[0, 0] = 30.0  # the logit: feature 0
+        readout.head.weight[1, 1] = 1.0  # the x offset: tanh(feature 1) half-patches
+    tokens = torch.zeros(1, 4, 2)
+    tokens[0, 3] = torch.tensor([1.0, float(np.arctanh(0.5))])  # row-major: token 3 is the bottom-right patch
+    np.testing.assert_allclose(readout.centres.tolist(), [[-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]])
+    np.testing.assert_allclose(readout(tokens)[0, 0].detach().numpy(), [0.75, 0.5], atol=1e-6)
 
 
 def test_grounding_targets_are_where_the_named_objects_show():

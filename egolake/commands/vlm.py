@@ -27,6 +27,10 @@ def register(sub) -> None:
                    help="how pixels become patch tokens: SigLIP's linear embedding of each patch, or stride-2 "
                         "convolutions down to the patch grid, which keep a small object's pixels (default: the "
                         "preset's)")
+    p.add_argument("--locate", action="store_true",
+                   help="also train a spatial-softmax read-out of every object's position in each image from the "
+                        "tower's tokens (the seeing head weighs a class by its pixels, which leaves a 5-pixel food "
+                        "unplaced; docs/policy.md)")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -49,8 +53,8 @@ def run(args) -> int:
                            "--views-per-episode 1 or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
                                views_per_episode=args.views_per_episode, free_arm_share=args.free_arm_share,
-                               image_size=args.image_size, patch_size=args.patch_size, stem=args.stem, steps=args.steps,
-                               batch=args.batch, lr=args.lr, seed=args.seed)
+                               image_size=args.image_size, patch_size=args.patch_size, stem=args.stem,
+                               locate=args.locate, steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}
 
@@ -60,11 +64,13 @@ def run(args) -> int:
             progress.update(bars[phase], completed=done)
 
         result = pretrain_vision(cfg, args.out, on_progress)
-    (_, first, _, first_grounding), (_, last, _, last_grounding) = result.val_loss[0], result.val_loss[-1]
+    (_, first, _, first_grounding, first_locating), (_, last, _, last_grounding, last_locating) = (
+        result.val_loss[0], result.val_loss[-1])
     print(f"{result.views} moments (both cameras) of {result.episodes} episodes rendered in {result.render_s:.0f} s; "
           f"trained {cfg.steps} steps in {result.train_s:.0f} s. Held out: class loss {first:.3f} -> {last:.3f} "
           f"(floor {result.label_entropy:.3f}), object patches classified right {result.object_accuracy:.1%}, pixel "
           f"positions within {result.position_rms:.3f} (RMS, image half-widths), grounding loss "
-          f"{first_grounding:.3f} -> {last_grounding:.3f}")
+          f"{first_grounding:.3f} -> {last_grounding:.3f}"
+          + (f", locating loss {first_locating:.4f} -> {last_locating:.4f}" if cfg.locate else ""))
     print(f"saved {result.out}: use it with --vlm {result.out}")
     return 0

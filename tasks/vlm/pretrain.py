@@ -32,7 +32,7 @@ from tasks.policy.config import preset
 from tasks.policy.data import to_model_images
 from tasks.policy.tokenizer import make_tokenizer
 from tasks.policy.model import VLM_RECORD, Pi0
-from tasks.vlm.scene_views import BACKGROUND, CLASSES, render_views
+from tasks.vlm.scene_views import BACKGROUND, CLASSES, ROBOT, render_views
 
 VALIDATION_SHARE = 0.1
 
@@ -47,6 +47,7 @@ class VisionPretrainConfig:
     image_size: int = 0  # the tower's input and patch size; 0: the preset's. A VLM keeps its own (config_for_vlm),
     patch_size: int = 0  # so a finer grid reaches every policy that loads it
     stem: str | None = None  # 'patch' or 'conv' (VisionConfig.stem); None: the preset's. Kept by the VLM as well
+    locate: bool = False  # also read every object's position from the image tokens (SpatialSoftmax) and train it
     steps: int = 1500
     batch: int = 64
     lr: float = 1e-3
@@ -60,7 +61,8 @@ class VisionPretrainResult:
     episodes: int
     render_s: float
     train_s: float
-    val_loss: list[tuple[int, float, float, float]]  # (step, class, position, grounding loss) on held-out moments
+    # (step, class, position, grounding, locating loss) on held-out moments; locating 0 unless `locate`
+    val_loss: list[tuple[int, float, float, float, float]]
     label_entropy: float  # the class loss's floor: the labels' own entropy
     object_accuracy: float  # held-out patches whose majority class is an object or the robot, classified right
     position_rms: float  # held-out RMS error of the classes' mean pixel positions (image coordinates, [-1, 1])
@@ -81,6 +83,27 @@ def _view_loss(outputs: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tenso
     predicted = outputs[..., classes:].unflatten(-1, (2, classes))
     position = ((predicted - positions) ** 2).sum(-2) * shares
     return _soft_cross_entropy(outputs[..., :classes], shares), position.sum(-1).mean()
+
+
+class SpatialSoftmax(torch.nn.Module):
+    """Where each of K objects is, read from a grid of tokens: per object, every token gives a logit and an offset
+    within its patch, and the position is the softmax-weighted patch centre plus offset (a spatial softmax over
+    tokens, as the reference policy's CNN reads keypoints)."""
+
+    def __init__(self, width: int, grid: int, objects: int):
+        super().__init__()
+        self.objects, self.grid = objects, grid
+        self.head = torch.nn.Linear(width, objects * 3)
+        centres = (torch.arange(grid) + 0.5) * 2 / grid - 1  # patch centres in image coordinates [-1, 1]
+        y, x = torch.meshgrid(centres, centres, indexing="ij")
+        self.register_buffer("centres", torch.stack([x.flatten(), y.flatten()], -1))  # (tokens, 2), row-major
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(B, grid * grid, width) -> (B, K, 2)."""
+        out = self.head(tokens).unflatten(-1, (self.objects, 3))
+        weight = F.softmax(out[..., 0], dim=1)
+        position = self.centres[None, :, None] + torch.tanh(out[..., 1:]) / self.grid
+        return (weight[..., None] * position).sum(1)
 
 
 def grounding_targets(labels: torch.Tensor, objects: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -130,6 +153,8 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     objects = torch.tensor([[CLASSES.index(views.tasks[i].food), CLASSES.index(views.tasks[i].container)]
                             for i in views.task_index])
     target_xy, target_visible = grounding_targets(labels, objects)
+    every_object = torch.arange(ROBOT + 1, len(CLASSES)).expand(len(labels), -1)
+    object_xy, object_visible = grounding_targets(labels, every_object) if cfg.locate else (None, None)
 
     generator = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
@@ -140,7 +165,9 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     kv_width = policy.lm.num_kv_heads * policy.lm.head_dim
     outputs_per_object = cameras * 3  # per camera: x, y, in-view logit
     grounding_head = torch.nn.Linear(kv_width, objects.shape[1] * outputs_per_object)
-    trained = [*model.vlm.parameters(), *patch_head.parameters(), *grounding_head.parameters()]
+    locating_head = SpatialSoftmax(policy.lm.width, grid, every_object.shape[1]) if cfg.locate else None
+    trained = [*model.vlm.parameters(), *patch_head.parameters(), *grounding_head.parameters(),
+               *(locating_head.parameters() if locating_head is not None else ())]
     optimizer = torch.optim.AdamW(trained, lr=cfg.lr, weight_decay=1e-4)
     order = torch.randperm(len(images), generator=generator)
     split = max(1, int(len(order) * VALIDATION_SHARE))
@@ -148,12 +175,17 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     if len(train_rows) == 0:
         raise EgolakeError(f"{len(images)} views are too few to train on; raise --episodes-per-task")
 
-    def losses(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(class, position, grounding) losses of the moments `rows`."""
+    def losses(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(class, position, grounding, locating) losses of the moments `rows`."""
         b = len(rows)
         features = model.vlm.model.vision_tower(pixel_values=images[rows].flatten(0, 1)).last_hidden_state
-        class_loss, position_loss = _view_loss(patch_head(model.vlm.model.multi_modal_projector(features)),
-                                               labels[rows].flatten(0, 1))
+        image_tokens = model.vlm.model.multi_modal_projector(features)
+        class_loss, position_loss = _view_loss(patch_head(image_tokens), labels[rows].flatten(0, 1))
+        locating = torch.zeros(())
+        if locating_head is not None:  # every object in view, whatever the instruction: none is found by another
+            located = locating_head(image_tokens).unflatten(0, (b, cameras)).transpose(1, 2)  # (B, K, cameras, 2)
+            seen = object_visible[rows]
+            locating = (((located - object_xy[rows]) ** 2).sum(-1) * seen).sum() / seen.sum().clamp(min=1)
         kv, valid = model.prefix_cache(images[rows], torch.ones(b, cameras, dtype=torch.bool), tokens[rows],
                                        token_mask[rows])
         last_token = valid.long().cumsum(1).argmax(1)  # the prompt's last real token
@@ -163,9 +195,9 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
         xy_error = ((out[..., :2] - target_xy[rows]) ** 2).sum(-1)
         grounding = ((xy_error * visible).sum() / visible.sum().clamp(min=1)
                      + F.binary_cross_entropy_with_logits(out[..., 2], visible.float()))
-        return class_loss, position_loss, grounding
+        return class_loss, position_loss, grounding, locating
 
-    val_loss: list[tuple[int, float, float, float]] = []
+    val_loss: list[tuple[int, float, float, float, float]] = []
 
     def validate(step: int) -> None:
         model.eval()
@@ -177,9 +209,9 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     for step in range(1, cfg.steps + 1):
         rows = train_rows[torch.randint(len(train_rows), (cfg.batch,), generator=generator)]
         model.train()
-        class_loss, position_loss, grounding = losses(rows)
+        class_loss, position_loss, grounding, locating = losses(rows)
         optimizer.zero_grad(set_to_none=True)
-        (class_loss + POSITION_WEIGHT * position_loss + grounding).backward()
+        (class_loss + POSITION_WEIGHT * position_loss + grounding + locating).backward()
         optimizer.step()
         progress("train", step, cfg.steps)
         if step % max(1, cfg.steps // 10) == 0 or step == cfg.steps:
