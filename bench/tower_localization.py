@@ -72,7 +72,7 @@ def train_tower(stem: str, args, train: tuple, progress: Progress) -> tuple[nn.M
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
         progress.advance(bar)
     return net.eval(), (time.perf_counter() - start) / args.steps, float(np.mean(losses[-100:]))
 
