@@ -205,7 +205,7 @@ def test_a_conv_stem_turns_pixels_into_the_same_patch_grid_and_survives_a_save(t
         ConvStem(14, 32)
 
 
-def test_a_conv_stem_vlm_without_its_stem_weights_is_refused(tmp_path):
+def test_a_conv_stem_vlm_without_its_stem_weights_or_with_an_unknown_stem_is_refused(tmp_path):
     from dataclasses import replace
 
     from safetensors.torch import load_file, save_file
@@ -219,4 +219,9 @@ def test_a_conv_stem_vlm_without_its_stem_weights_is_refused(tmp_path):
     save_file({k: v for k, v in load_file(weights).items() if "patch_embedding.layers.6." not in k}, weights,
               metadata={"format": "pt"})
     with pytest.raises(EgolakeError, match=r"conv stem, but its weights lack layers\.6\.bias, layers\.6\.weight"):
+        load_vlm(str(tmp_path / "vlm"))
+    config = tmp_path / "vlm" / "config.json"
+    config.write_text(config.read_text().replace('"egolake_stem": "conv"', '"egolake_stem": "cnn"'))
+    unknown = r"config\.json, field vision_config\.egolake_stem: vision stem 'cnn' unknown"
+    with pytest.raises(EgolakeError, match=unknown):
         load_vlm(str(tmp_path / "vlm"))

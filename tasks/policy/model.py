@@ -320,7 +320,11 @@ def load_vlm(path: str, dtype: torch.dtype = torch.float32) -> PaliGemmaForCondi
         config = PaliGemmaConfig.from_pretrained(path, local_files_only=True)
     except OSError as exc:
         raise EgolakeError(f"--vlm {path}: no PaliGemma saved there ({exc})") from exc
-    if vision_stem(config) == "patch":
+    try:
+        stem_name = vision_stem(config)
+    except EgolakeError as exc:
+        raise EgolakeError(f"--vlm {path}: config.json, field vision_config.{STEM_KEY}: {exc}") from exc
+    if stem_name == "patch":
         return PaliGemmaForConditionalGeneration.from_pretrained(path, local_files_only=True, dtype=dtype)
     verbosity = transformers_logging.get_verbosity()
     transformers_logging.set_verbosity_error()  # it would warn of the stem's weights, which are read below
