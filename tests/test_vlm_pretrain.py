@@ -141,6 +141,27 @@ def test_pretraining_learns_the_views_and_saves_a_loadable_vlm(tiny_vlm):
         pretrain_vision(VisionPretrainConfig(preset="tiny", episodes_per_task=1, steps=1), out)
 
 
+def test_tower_steps_train_the_tower_alone_and_leave_the_language_model_as_initialized(tmp_path):
+    from dataclasses import replace
+
+    from tasks.policy.config import preset
+    from tasks.policy.model import Pi0
+
+    out = tmp_path / "tower-vlm"
+    result = pretrain_vision(VisionPretrainConfig(preset="tiny", suite="aloha", episodes_per_task=1,
+                                                  views_per_episode=2, locate=True, tower_steps=3, steps=0, batch=4,
+                                                  lr=3e-3), out)
+    assert [row[0] for row in result.val_loss] == [0, 1, 2, 3]
+    torch.manual_seed(0)  # the seed pretrain_vision initializes its model with
+    initial = Pi0(replace(preset("tiny"), train_vision=True)).vlm.model
+    trained = load_vlm(str(out)).model
+    lm_before, lm_after = initial.language_model.state_dict(), trained.language_model.state_dict()
+    assert lm_before.keys() == lm_after.keys()
+    assert all(torch.equal(lm_before[key], lm_after[key]) for key in lm_before)
+    tower_before, tower_after = initial.vision_tower.state_dict(), trained.vision_tower.state_dict()
+    assert sum(not torch.equal(tower_before[key], tower_after[key]) for key in tower_before) > len(tower_before) // 2
+
+
 def test_the_spatial_softmax_reads_the_token_that_stands_out_and_its_offset():
     readout = SpatialSoftmax(width=2, grid=2, objects=1)
     with torch.no_grad():

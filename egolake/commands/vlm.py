@@ -31,6 +31,9 @@ def register(sub) -> None:
                    help="also train a spatial-softmax read-out of every object's position in each image from the "
                         "tower's tokens (the seeing head weighs a class by its pixels, which leaves a 5-pixel food "
                         "unplaced; docs/policy.md)")
+    p.add_argument("--tower-steps", type=int, default=0,
+                   help="steps that train the tower alone (seeing and locating heads, the LM left out, about a third "
+                        "of a step's cost) before --steps of all heads (default %(default)s)")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -46,15 +49,16 @@ def run(args) -> int:
 
     if min(args.episodes_per_task, args.steps, args.batch) < 1:
         raise EgolakeError("--episodes-per-task, --steps and --batch must be at least 1")
-    if min(args.views_per_episode, args.image_size, args.patch_size) < 0:
-        raise EgolakeError("--views-per-episode, --image-size and --patch-size must be 0 (the default) or more")
+    if min(args.views_per_episode, args.image_size, args.patch_size, args.tower_steps) < 0:
+        raise EgolakeError("--views-per-episode, --image-size, --patch-size and --tower-steps must be 0 (the "
+                           "default) or more")
     if not 0 <= args.free_arm_share <= 1 or (args.free_arm_share and not args.views_per_episode):
         raise EgolakeError(f"--free-arm-share {args.free_arm_share:g}: give a share in [0, 1], with "
                            "--views-per-episode 1 or more")
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
                                views_per_episode=args.views_per_episode, free_arm_share=args.free_arm_share,
                                image_size=args.image_size, patch_size=args.patch_size, stem=args.stem,
-                               locate=args.locate, steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed)
+                               locate=args.locate, tower_steps=args.tower_steps, steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}
 
@@ -67,7 +71,7 @@ def run(args) -> int:
     (_, first, _, first_grounding, first_locating), (_, last, _, last_grounding, last_locating) = (
         result.val_loss[0], result.val_loss[-1])
     print(f"{result.views} moments (both cameras) of {result.episodes} episodes rendered in {result.render_s:.0f} s; "
-          f"trained {cfg.steps} steps in {result.train_s:.0f} s. Held out: class loss {first:.3f} -> {last:.3f} "
+          f"trained {cfg.tower_steps + cfg.steps} steps in {result.train_s:.0f} s. Held out: class loss {first:.3f} -> {last:.3f} "
           f"(floor {result.label_entropy:.3f}), object patches classified right {result.object_accuracy:.1%}, pixel "
           f"positions within {result.position_rms:.3f} (RMS, image half-widths), grounding loss "
           f"{first_grounding:.3f} -> {last_grounding:.3f}"

@@ -12,6 +12,8 @@ once, on labelled renders of the scenes (tasks/vlm/scene_views.py), with two hea
   layer's value vector at the prompt's last token predicts where the instruction's object and target are in each
   camera and whether they are in view. The expert attends to exactly these values (pi0's shared attention), so
   what the VLM found is there for it to read.
+With `locate`, a third head (SpatialSoftmax) places every object in view in each image from the image tokens. With
+`tower_steps`, the tower and projector first train alone on seeing and locating, the LM left out of the step.
 """
 from __future__ import annotations
 
@@ -48,6 +50,7 @@ class VisionPretrainConfig:
     patch_size: int = 0  # so a finer grid reaches every policy that loads it
     stem: str | None = None  # 'patch' or 'conv' (VisionConfig.stem); None: the preset's. Kept by the VLM as well
     locate: bool = False  # also read every object's position from the image tokens (SpatialSoftmax) and train it
+    tower_steps: int = 0  # steps that train the tower alone (seeing, locating) before `steps` of all heads
     steps: int = 1500
     batch: int = 64
     lr: float = 1e-3
@@ -68,7 +71,7 @@ class VisionPretrainResult:
     position_rms: float  # held-out RMS error of the classes' mean pixel positions (image coordinates, [-1, 1])
 
 
-POSITION_WEIGHT = 10.0  # a patch's positions err by ~0.1 (a twentieth of the image) when its classes are right
+POSITION_WEIGHT = 10.0  # squared position errors (seeing, locating) of ~0.1 (a twentieth of the image) weigh as a class
 VISIBLE_SHARE = 1e-3  # an object is in view when at least this share of the image's pixels shows it
 
 
@@ -175,8 +178,9 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
     if len(train_rows) == 0:
         raise EgolakeError(f"{len(images)} views are too few to train on; raise --episodes-per-task")
 
-    def losses(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(class, position, grounding, locating) losses of the moments `rows`."""
+    def losses(rows: torch.Tensor, ground: bool = True) -> tuple[torch.Tensor, ...]:
+        """(class, position, grounding, locating) losses of the moments `rows`; grounding 0 without `ground`, which
+        then leaves the LM out of the forward pass."""
         b = len(rows)
         features = model.vlm.model.vision_tower(pixel_values=images[rows].flatten(0, 1)).last_hidden_state
         image_tokens = model.vlm.model.multi_modal_projector(features)
@@ -186,6 +190,8 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
             located = locating_head(image_tokens).unflatten(0, (b, cameras)).transpose(1, 2)  # (B, K, cameras, 2)
             seen = object_visible[rows]
             locating = (((located - object_xy[rows]) ** 2).sum(-1) * seen).sum() / seen.sum().clamp(min=1)
+        if not ground:
+            return class_loss, position_loss, torch.zeros(()), locating
         kv, valid = model.prefix_cache(images[rows], torch.ones(b, cameras, dtype=torch.bool), tokens[rows],
                                        token_mask[rows])
         last_token = valid.long().cumsum(1).argmax(1)  # the prompt's last real token
@@ -206,15 +212,18 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
 
     start = time.perf_counter()
     validate(0)
-    for step in range(1, cfg.steps + 1):
+    total_steps = cfg.tower_steps + cfg.steps
+    for step in range(1, total_steps + 1):
         rows = train_rows[torch.randint(len(train_rows), (cfg.batch,), generator=generator)]
         model.train()
-        class_loss, position_loss, grounding, locating = losses(rows)
+        # the tower first learns to see, as PaliGemma's SigLIP is trained before it is joined to the LM: the
+        # grounding then starts from tokens that place the objects rather than from random ones
+        class_loss, position_loss, grounding, locating = losses(rows, ground=step > cfg.tower_steps)
         optimizer.zero_grad(set_to_none=True)
-        (class_loss + POSITION_WEIGHT * position_loss + grounding + locating).backward()
+        (class_loss + POSITION_WEIGHT * (position_loss + locating) + grounding).backward()
         optimizer.step()
-        progress("train", step, cfg.steps)
-        if step % max(1, cfg.steps // 10) == 0 or step == cfg.steps:
+        progress("train", step, total_steps)
+        if step % max(1, total_steps // 10) == 0 or step == total_steps:
             validate(step)
     train_s = time.perf_counter() - start
 
