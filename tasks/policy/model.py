@@ -155,14 +155,19 @@ class Pi0(nn.Module):
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
 
-    def embed_prefix(self, images: torch.Tensor, image_mask: torch.Tensor, tokens: torch.Tensor,
-                     token_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Image tokens (SigLIP + projector, per camera) then prompt tokens (scaled by sqrt(width), as Gemma does).
-        images: (B, N, 3, S, S) in [-1, 1]; image_mask (B, N); tokens, token_mask (B, T). Returns (B, L, w), (B, L)."""
-        b, n = images.shape[:2]
+    def embed_images(self, images: torch.Tensor) -> torch.Tensor:
+        """SigLIP then the projector, per camera: (B, N, 3, S, S) in [-1, 1] -> (B, N * tokens per image, w)."""
         features = self.vlm.model.vision_tower(pixel_values=images.flatten(0, 1)).last_hidden_state
-        image_tokens = self.vlm.model.multi_modal_projector(features).reshape(b, -1, self.cfg.lm.width)
-        per_image = image_tokens.shape[1] // n
+        return self.vlm.model.multi_modal_projector(features).reshape(images.shape[0], -1, self.cfg.lm.width)
+
+    def embed_prefix(self, images: torch.Tensor, image_mask: torch.Tensor, tokens: torch.Tensor,
+                     token_mask: torch.Tensor, image_tokens: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Image tokens (embed_images, or `image_tokens` where the caller has them already) then prompt tokens
+        (scaled by sqrt(width), as Gemma does). images: (B, N, 3, S, S) in [-1, 1]; image_mask (B, N); tokens,
+        token_mask (B, T). Returns (B, L, w), (B, L)."""
+        image_tokens = self.embed_images(images) if image_tokens is None else image_tokens
+        per_image = image_tokens.shape[1] // images.shape[1]
         text = self.lm.embed_tokens(tokens) * math.sqrt(self.cfg.lm.width)
         valid = torch.cat([image_mask.repeat_interleave(per_image, dim=1), token_mask], dim=1)
         return torch.cat([image_tokens, text.to(image_tokens.dtype)], dim=1), valid
@@ -220,11 +225,11 @@ class Pi0(nn.Module):
         return hiddens, kv_out
 
     # ------------------------------------------------------------------ the two paths
-    def prefix_cache(self, images, image_mask, tokens, token_mask):
+    def prefix_cache(self, images, image_mask, tokens, token_mask, image_tokens=None):
         """The frozen prefix, run once without gradients: (per-layer K/V, valid mask). With `train_vision` the
         gradients flow back through the frozen LM into the vision tower while training."""
         with torch.set_grad_enabled(self.cfg.train_vision and self.training and torch.is_grad_enabled()):
-            prefix, valid = self.embed_prefix(images, image_mask, tokens, token_mask)
+            prefix, valid = self.embed_prefix(images, image_mask, tokens, token_mask, image_tokens)
             positions = torch.cumsum(valid.long(), dim=1) - 1
             blocks = torch.full_like(positions, PREFIX)
             _, kv = self.run_stacks([self.lm.layers], [prefix], positions, block_mask(blocks, blocks, valid))

@@ -182,18 +182,18 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
         """(class, position, grounding, locating) losses of the moments `rows`; grounding 0 without `ground`, which
         then leaves the LM out of the forward pass."""
         b = len(rows)
-        features = model.vlm.model.vision_tower(pixel_values=images[rows].flatten(0, 1)).last_hidden_state
-        image_tokens = model.vlm.model.multi_modal_projector(features)
-        class_loss, position_loss = _view_loss(patch_head(image_tokens), labels[rows].flatten(0, 1))
+        image_tokens = model.embed_images(images[rows])  # once for every head: the grounding's prefix reuses them
+        per_image = image_tokens.unflatten(1, (cameras, -1)).flatten(0, 1)  # (B * cameras, tokens, width)
+        class_loss, position_loss = _view_loss(patch_head(per_image), labels[rows].flatten(0, 1))
         locating = torch.zeros(())
         if locating_head is not None:  # every object in view, whatever the instruction: none is found by another
-            located = locating_head(image_tokens).unflatten(0, (b, cameras)).transpose(1, 2)  # (B, K, cameras, 2)
+            located = locating_head(per_image).unflatten(0, (b, cameras)).transpose(1, 2)  # (B, K, cameras, 2)
             seen = object_visible[rows]
             locating = (((located - object_xy[rows]) ** 2).sum(-1) * seen).sum() / seen.sum().clamp(min=1)
         if not ground:
             return class_loss, position_loss, torch.zeros(()), locating
         kv, valid = model.prefix_cache(images[rows], torch.ones(b, cameras, dtype=torch.bool), tokens[rows],
-                                       token_mask[rows])
+                                       token_mask[rows], image_tokens)
         last_token = valid.long().cumsum(1).argmax(1)  # the prompt's last real token
         values = kv[-1][1].transpose(1, 2).flatten(2)[torch.arange(b), last_token]  # (B, kv heads * head dim)
         out = grounding_head(values).unflatten(-1, (objects.shape[1], cameras, 3))
@@ -229,8 +229,7 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
 
     model.eval()
     with torch.no_grad():
-        features = model.vlm.model.vision_tower(pixel_values=images[held_out].flatten(0, 1)).last_hidden_state
-        predicted = patch_head(model.vlm.model.multi_modal_projector(features))[..., : len(CLASSES)].argmax(-1)
+        predicted = patch_head(model.embed_images(images[held_out]))[..., : len(CLASSES)].argmax(-1).view(-1, grid * grid)
     shares = labels[held_out].flatten(0, 1)[..., 0, :]
     majority = shares.argmax(-1)
     objects_shown = majority != BACKGROUND
