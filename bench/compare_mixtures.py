@@ -34,8 +34,10 @@ DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 # these settings scratch has not yet reached the 10 % the comparison needs).
 SETTINGS = ["--preset", "small", "--pretrain-steps", "1000", "--posttrain-steps", "1500", "--demos-per-task", "25",
             "--rollouts", "25", "--batch", "32", "--lr", "1e-3"]
-# the best VLM of the calibration so far: one view of each of 6,000 layouts of the four-task suite (session 18)
-VLM_SETTINGS = ["--suite", "aloha", "--episodes-per-task", "1500", "--views-per-episode", "1", "--steps", "1200"]
+# the best VLM of the calibration so far: one view of each of 6,000 layouts of the four-task suite (session 18), a
+# hybrid tower trained first alone to see and locate the objects, then with the grounding (session 21)
+VLM_SETTINGS = ["--suite", "aloha", "--episodes-per-task", "1500", "--views-per-episode", "1", "--stem", "conv",
+                "--locate", "--tower-steps", "2000", "--steps", "1000"]
 
 
 def build_corpus(cache: Path, clips: int, seed: int) -> tuple[Lake, float]:
