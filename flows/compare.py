@@ -99,7 +99,7 @@ def evaluate_parameters(mixture: str, checkpoint_id: str, checkpoint_path: str, 
     """The evaluate flow's parameters (but the lake) for a mixture's post-trained checkpoint: what
     stage.evaluation_rows looks for."""
     return {"policy": f"checkpoint:{checkpoint_path}", "tasks": list(settings.tasks),
-            "rollouts_per_task": settings.rollouts, "seed": settings.seed,
+            "rollouts_per_task": settings.rollouts, "seed": settings.evaluation_seed,
             "report": str(out / "eval" / lake_key(mixture)),
             "lineage": {"checkpoint": checkpoint_id, "mixture": mixture}, "workers": max(1, settings.workers)}
 

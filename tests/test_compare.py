@@ -78,6 +78,8 @@ def test_compare_trains_evaluates_reports_and_reuses(prefect_api, inputs, tmp_pa
         assert pre["flow"] == "pretrain"
         assert json.loads(runs[pre["run_id"]]["data_manifest"])["mixture"] == row["mixture"]
     assert sorted({m["mixture"] for m in lake.read_table("mixtures").to_pylist()}) == ["bridge", "ego"]
+    from tasks.evaluate.rollout import rollout_seed
+    assert {r["seed"] for r in rows}.isdisjoint({rollout_seed(0, "carrot-pot", k) for k in range(10)})  # not a demo's
 
     report = (out / "report.md").read_text()
     assert "## Table II" in report and "Table III" not in report
@@ -155,4 +157,19 @@ def test_report_keeps_suites_apart_and_gives_the_grasp_rate(tmp_path):
     grasp = report.split("## Grasp rate")[1].split("##")[0]
     assert "| ego | 100.0 | 100.0 | 100.0 | 100.0 |" in grasp and "| scratch | 50.0 | 50.0 | 0.0 | 0.0 |" in grasp
     assert "vision tower trained, images shifted by up to 4 px" in report
+    assert f"on layouts none of the demos has (evaluation seed {settings.evaluation_seed})" in report
     assert (tmp_path / "fig4_success.png").stat().st_size > 10_000
+
+
+def test_mixtures_are_evaluated_on_layouts_none_of_their_demos_has():
+    from tasks.compare.stage import Settings
+    from tasks.evaluate.rollout import rollout_seed
+
+    for seed in (0, 7):
+        settings = Settings(preset="tiny", pretrain_steps=1, posttrain_steps=1, demos_per_task=25, rollouts=25,
+                            seed=seed, tasks=("carrot-pot", "onion-bowl"))
+        assert settings.evaluation_seed != seed
+        for task in settings.tasks:
+            demos = {rollout_seed(seed, task, k) for k in range(100)}  # every attempt the demo recorder may make
+            evaluated = {rollout_seed(settings.evaluation_seed, task, k) for k in range(settings.rollouts)}
+            assert not demos & evaluated and len(evaluated) == settings.rollouts

@@ -76,7 +76,8 @@ def write_report(out: str, run_id: str, settings, results: list[dict]) -> tuple[
         f"{', vision tower trained' if settings.train_vision else ''}"
         f"{f', images shifted by up to {settings.shift} px' if settings.shift else ''}; "
         f"{settings.rollouts} rollouts per task on "
-        f"{', '.join(settings.tasks)}. Success: mean score ± standard error over rollouts, in %.",
+        f"{', '.join(settings.tasks)}, on layouts none of the demos has (evaluation seed {settings.evaluation_seed}). "
+        f"Success: mean score ± standard error over rollouts, in %.",
         f"![Fig. 4]({FIGURE})",
         f"## Table II: mixture vs success\n\n{table_ii}",
         f"## Grasp rate (%): the object grasped at any step (SIMPLER's partial success)\n\n"

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pyarrow.compute as pc
 
 from egolake.errors import EgolakeError
@@ -38,6 +39,9 @@ from tasks.policy.data import dataset_fingerprint
 
 SCRATCH, EGO, BRIDGE, EGO_BRIDGE = "scratch", "ego", "bridge", "ego+bridge"
 BUILT_IN = (SCRATCH, EGO, BRIDGE, EGO_BRIDGE)
+
+
+EVALUATION_STREAM = 1  # Settings.evaluation_seed's stream beside the demos' layouts
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,13 @@ class Settings:
     shift: int = 0
     vlm: str | None = None  # a new expert's frozen VLM folder (egolake vlm-pretrain); None: the preset's random one
     vlm_id: str | None = None  # the hash of its weights (vlm_identity)
+
+    @property
+    def evaluation_seed(self) -> int:
+        """The seed of the evaluation's layouts. The demos are drawn at `seed` (rollout_seed(seed, task, k)), and
+        evaluating at the same seed would score every mixture on the layouts it was post-trained on; this one is
+        drawn from `seed` on a stream of its own."""
+        return int(np.random.SeedSequence([self.seed, EVALUATION_STREAM]).generate_state(1, dtype=np.uint32)[0])
 
     def training(self) -> dict:
         """What decides a training run's weights besides its data, init and steps (TrainConfig's fields)."""
@@ -249,8 +260,8 @@ def find_checkpoint(lake: Lake, folder: Path, steps: int) -> dict | None:
 
 def evaluation_rows(lake: Lake, mixture: str, checkpoint: str, settings: Settings) -> list[dict] | None:
     """The eval_results rows of `checkpoint` evaluated as `mixture`, for every (task, rollout) of the settings, from
-    evaluate runs with the same rollouts, seed and no policy options; None while any is missing."""
-    wanted = {"options": {}, "rollouts": settings.rollouts, "seed": settings.seed}
+    evaluate runs with the same rollouts, evaluation seed and no policy options; None while any is missing."""
+    wanted = {"options": {}, "rollouts": settings.rollouts, "seed": settings.evaluation_seed}
     same = {r["run_id"] for r in lake.runs().to_pylist() if r["flow"] == "evaluate" and r["status"] == "succeeded"
             and {k: json.loads(r["parameters"]).get(k) for k in wanted} == wanted}
     table = lake.read_table("eval_results")
