@@ -31,7 +31,7 @@ from egolake.lake import Lake  # noqa: E402
 DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 # The settings the comparison runs unless overridden after the bench's options (later options win): the small
 # preset on the bench's sim-pretrained VLM, frozen, as calibrated so far (docs/experiments.md, "Calibration": at
-# these post-training settings scratch scored 0.10 on 40 fresh layouts, session 21).
+# these post-training settings scratch scored 0.094 +- 0.031 on 80 fresh layouts, session 21).
 SETTINGS = ["--preset", "small", "--pretrain-steps", "1000", "--posttrain-steps", "6000", "--demos-per-task", "25",
             "--rollouts", "25", "--batch", "32", "--lr", "1e-3", "--lr-schedule", "cosine", "--warmup-steps", "100"]
 # the best VLM of the calibration so far: one view of each of 6,000 layouts of the four-task suite (session 18), a
