@@ -162,6 +162,15 @@ def test_tower_steps_train_the_tower_alone_and_leave_the_language_model_as_initi
     assert sum(not torch.equal(tower_before[key], tower_after[key]) for key in tower_before) > len(tower_before) // 2
 
 
+def test_vlm_pretrain_refuses_negative_tower_steps_before_rendering_anything(tmp_path, capsys):
+    from egolake.cli import main
+
+    out = tmp_path / "vlm"
+    assert main(["vlm-pretrain", "--out", str(out), "--preset", "tiny", "--tower-steps", "-2"]) == 2
+    assert "--tower-steps must be 0 (the default) or more" in capsys.readouterr().err.replace("\n", " ")
+    assert not out.exists() and not (tmp_path / "vlm.partial").exists()
+
+
 def test_the_spatial_softmax_reads_the_token_that_stands_out_and_its_offset():
     readout = SpatialSoftmax(width=2, grid=2, objects=1)
     with torch.no_grad():

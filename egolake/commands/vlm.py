@@ -32,8 +32,9 @@ def register(sub) -> None:
                         "tower's tokens (the seeing head weighs a class by its pixels, which leaves a 5-pixel food "
                         "unplaced; docs/policy.md)")
     p.add_argument("--tower-steps", type=int, default=0,
-                   help="steps that train the tower alone (seeing and locating heads, the LM left out, about a third "
-                        "of a step's cost) before --steps of all heads (default %(default)s)")
+                   help="steps that train the tower alone (seeing and locating heads, the LM left out: about 0.75 s "
+                        "against 1.3 s a step of all heads, conv stem, batch 64, 2 threads) before --steps of all "
+                        "heads (default %(default)s)")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--batch", type=int, default=64, help="views per optimizer step (default %(default)s)")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -58,7 +59,8 @@ def run(args) -> int:
     cfg = VisionPretrainConfig(preset=args.preset, suite=args.suite, episodes_per_task=args.episodes_per_task,
                                views_per_episode=args.views_per_episode, free_arm_share=args.free_arm_share,
                                image_size=args.image_size, patch_size=args.patch_size, stem=args.stem,
-                               locate=args.locate, tower_steps=args.tower_steps, steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed)
+                               locate=args.locate, tower_steps=args.tower_steps, steps=args.steps, batch=args.batch,
+                               lr=args.lr, seed=args.seed)
     with Progress() as progress:
         bars: dict[str, int] = {}
 
@@ -71,7 +73,8 @@ def run(args) -> int:
     (_, first, _, first_grounding, first_locating), (_, last, _, last_grounding, last_locating) = (
         result.val_loss[0], result.val_loss[-1])
     print(f"{result.views} moments (both cameras) of {result.episodes} episodes rendered in {result.render_s:.0f} s; "
-          f"trained {cfg.tower_steps + cfg.steps} steps in {result.train_s:.0f} s. Held out: class loss {first:.3f} -> {last:.3f} "
+          f"trained {cfg.tower_steps + cfg.steps} steps in {result.train_s:.0f} s. Held out: class loss "
+          f"{first:.3f} -> {last:.3f} "
           f"(floor {result.label_entropy:.3f}), object patches classified right {result.object_accuracy:.1%}, pixel "
           f"positions within {result.position_rms:.3f} (RMS, image half-widths), grounding loss "
           f"{first_grounding:.3f} -> {last_grounding:.3f}"

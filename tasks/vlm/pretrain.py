@@ -229,7 +229,8 @@ def pretrain_vision(cfg: VisionPretrainConfig, out: str | Path,
 
     model.eval()
     with torch.no_grad():
-        predicted = patch_head(model.embed_images(images[held_out]))[..., : len(CLASSES)].argmax(-1).view(-1, grid * grid)
+        outputs = patch_head(model.embed_images(images[held_out]))  # (N, cameras * tokens, 3C)
+        predicted = outputs[..., : len(CLASSES)].argmax(-1).view(-1, grid * grid)  # per image, as the labels
     shares = labels[held_out].flatten(0, 1)[..., 0, :]
     majority = shares.argmax(-1)
     objects_shown = majority != BACKGROUND
