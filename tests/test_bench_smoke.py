@@ -35,7 +35,8 @@ SMOKE = {
     "eval_env.py": (
         ["--steps", "5", "--rollouts", "4"],
         [rf"^control steps/s, physics only .*: +{NUMBER}$",
-         rf"^expert rollouts/min, physics only, 2 worker\(s\): +{NUMBER}  \(mean score {NUMBER}\)$"]),
+         rf"^expert rollouts/min, 2 worker\(s\): +{NUMBER}  \(mean score {NUMBER}\)$",
+         rf"^ratio 2 workers / 1: +{NUMBER}$"]),
     "export_speed.py": (
         ["--videos", "1", "--episodes", "2", "--frames", "6", "--size", "160x120"],
         [r"^2 episodes, 12 frames, codec", rf"^export +{NUMBER} s +{NUMBER} episodes/s +{NUMBER} frames/s$",

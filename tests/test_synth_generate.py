@@ -7,7 +7,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from egolake.cli import main
-from tasks.synth import FailureRates, generate
+from tasks.synth import DATASETS, FailureRates, generate, generate_all
 from tasks.synth.plan import plan_video
 
 TINY = dict(actions_per_video=1, pinhole_size=(96, 64), fisheye_size=96, trajectory_hz=50.0, progress=False)
@@ -17,27 +17,44 @@ def _files(root):
     return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_same_seed_same_bytes_and_frames(tmp_path):
-    a = generate("ego4d", tmp_path / "a", clips=1, seed=3, **TINY)
-    b = generate("ego4d", tmp_path / "b", clips=1, seed=3, **TINY)
+def assert_same_output(a, b):
+    """Two SynthSummary's writes: the same files; annotations, sidecars, depth, masks and ground truth byte for
+    byte, the videos to within llvmpipe's noise."""
     fa, fb = _files(a.root), _files(b.root)
     assert fa.keys() == fb.keys()
-    annotations = [k for k in fa if k.suffix == ".json"]
-    assert annotations and all(fa[k] == fb[k] for k in annotations)
-    pngs = [k for k in fa if k.suffix == ".png"]
-    assert pngs and all(fa[k] == fb[k] for k in pngs)  # depth and masks
+    assert any(k.suffix == ".png" for k in fa)  # depth and masks
+    assert all(fa[k] == fb[k] for k in fa if k.suffix != ".mp4")
     # RGB is the same rendering but not always the same bytes: llvmpipe's shaders differ by a few levels at a few
     # pixels from process to process, and H.264 spreads them (37 dB seen between two such encodes; a frame and
     # its neighbour in the video: 16-32 dB)
-    (video,) = [k for k in fa if k.suffix == ".mp4"]
-    with av.open(str(a.root / video)) as ca, av.open(str(b.root / video)) as cb:
-        for x, y in zip(ca.decode(video=0), cb.decode(video=0), strict=True):
-            error = np.mean((x.to_ndarray(format="rgb24").astype(float) - y.to_ndarray(format="rgb24")) ** 2)
-            assert 10 * np.log10(255.0 ** 2 / max(error, 1e-12)) > 35.0
+    videos = [k for k in fa if k.suffix == ".mp4"]
+    assert videos
+    for video in videos:
+        with av.open(str(a.root / video)) as ca, av.open(str(b.root / video)) as cb:
+            for x, y in zip(ca.decode(video=0), cb.decode(video=0), strict=True):
+                error = np.mean((x.to_ndarray(format="rgb24").astype(float) - y.to_ndarray(format="rgb24")) ** 2)
+                assert 10 * np.log10(255.0 ** 2 / max(error, 1e-12)) > 35.0
+    assert a.ground_truth.keys() == b.ground_truth.keys()
     for table in a.ground_truth:
         assert pq.read_table(a.ground_truth[table]).equals(pq.read_table(b.ground_truth[table]))
+
+
+def test_same_seed_same_bytes_and_frames(tmp_path):
+    a = generate("ego4d", tmp_path / "a", clips=1, seed=3, **TINY)
+    b = generate("ego4d", tmp_path / "b", clips=1, seed=3, **TINY)
+    assert_same_output(a, b)
     c = generate("ego4d", tmp_path / "c", clips=1, seed=4, **TINY)
-    assert _files(c.root).keys() != fa.keys()  # another seed names other videos
+    assert _files(c.root).keys() != _files(a.root).keys()  # another seed names other videos
+
+
+def test_all_datasets_side_by_side_write_the_same_corpus(tmp_path):
+    options = dict(clips=1, seed=3, rates=FailureRates(corrupt_video=0.0), **TINY)  # every video decodes
+    serial = generate_all(tmp_path / "serial", workers=1, **options)
+    parallel = generate_all(tmp_path / "parallel", workers=2, **options)
+    assert list(serial) == list(parallel) == list(DATASETS)
+    for dataset in DATASETS:
+        assert parallel[dataset].root == tmp_path / "parallel" / dataset
+        assert_same_output(serial[dataset], parallel[dataset])
 
 
 def test_injected_failures_are_real_and_labelled(tmp_path):

@@ -29,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--pinhole-size", type=_size, default=(320, 240), help="Ego4D frame size WxH (default 320x240)")
     p.add_argument("--fisheye-size", type=int, default=320, help="Aria fisheye frame side (default 320)")
     p.add_argument("--trajectory-hz", type=float, default=1000.0, help="MPS closed-loop trajectory rate (default 1000)")
+    p.add_argument("--workers", type=int, help="with --dataset all: datasets rendered side by side, one process each "
+                                               "(default: one per core, at most 4); the corpus is the same")
     for name, default in (("static-object-narration", 0.08), ("abrupt-camera-motion", 0.06), ("textureless-view", 0.06),
                           ("malformed-annotation", 0.04), ("corrupt-video", 0.05)):
         p.add_argument(f"--rate-{name}", type=float, default=default, help=f"injected failure rate (default {default})")
@@ -44,10 +46,12 @@ def run(args) -> int:
         raise EgolakeError("failure rates must lie in [0, 1]")
     if args.clips < 1 or args.actions_per_video < 1 or args.fisheye_size < 16 or args.fisheye_size % 2:
         raise EgolakeError("--clips and --actions-per-video must be >= 1; --fisheye-size even and >= 16")
+    if args.workers is not None and args.workers < 1:
+        raise EgolakeError("--workers must be >= 1")
     options = dict(actions_per_video=args.actions_per_video, rates=rates, pinhole_size=args.pinhole_size,
                    fisheye_size=args.fisheye_size, trajectory_hz=args.trajectory_hz)
     if args.dataset == "all":
-        summaries = list(generate_all(args.out, args.clips, args.seed, **options).values())
+        summaries = list(generate_all(args.out, args.clips, args.seed, workers=args.workers, **options).values())
     else:
         summaries = [generate(args.dataset, args.out, args.clips, args.seed, **options)]
     for s in summaries:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -112,10 +113,14 @@ class RolloutRunner:
 _worker_runner: RolloutRunner | None = None
 
 
-def _init_worker(policy_name: str, policy_options: dict[str, str] | None) -> None:
+def _init_worker(policy_name: str, policy_options: dict[str, str] | None, threads: int) -> None:
     global _worker_runner
     os.environ.setdefault("MUJOCO_GL", "egl")
     _worker_runner = RolloutRunner(policy_name, policy_options)
+    if "torch" in sys.modules:
+        # a learned policy: torch would take every core in every worker, and n workers on n cores then spend
+        # their time contending for them
+        sys.modules["torch"].set_num_threads(threads)
 
 
 def _run_in_worker(spec: RolloutSpec) -> RolloutResult:
@@ -136,8 +141,9 @@ def run_rollouts(policy_name: str, specs: list[RolloutSpec], *, workers: int = 1
                 on_result(results[i])
     else:
         context = multiprocessing.get_context("spawn")
+        threads = max(1, len(os.sched_getaffinity(0)) // workers)
         with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                 initargs=(policy_name, policy_options)) as pool:
+                                 initargs=(policy_name, policy_options, threads)) as pool:
             futures = {pool.submit(_run_in_worker, spec): i for i, spec in enumerate(specs)}
             for future in as_completed(futures):
                 results[futures[future]] = future.result()

@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 import shutil
 import time
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -102,7 +105,8 @@ def generate(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, desc=f"synth {dataset}", unit="frame")
+        # a line of its own per dataset: generate_all may render them side by side
+        bar = tqdm(total=total, desc=f"synth {dataset}", unit="frame", position=ds)
     try:
         for i, v in enumerate(videos):
             v.truth = render_video(v.plan, v.camera, root / v.video_path, root / v.depth_dir, root / v.mask_dir,
@@ -125,6 +129,15 @@ def generate(
     )
 
 
-def generate_all(out_dir: str | Path, clips: int = 6, seed: int = 0, **options) -> dict[str, SynthSummary]:
-    """`generate` for each of the four datasets into the same `out_dir` (`--dataset all`)."""
-    return {name: generate(name, out_dir, clips, seed, **options) for name in DATASETS}
+def generate_all(out_dir: str | Path, clips: int = 6, seed: int = 0, workers: int | None = None,
+                 **options) -> dict[str, SynthSummary]:
+    """`generate` for each of the four datasets into the same `out_dir` (`--dataset all`), in up to `workers`
+    processes (default: one per core). A dataset draws from its own seed streams and writes only under its own
+    folders, so the corpus does not depend on the workers."""
+    workers = min(len(DATASETS), workers or len(os.sched_getaffinity(0)))
+    if workers <= 1:
+        return {name: generate(name, out_dir, clips, seed, **options) for name in DATASETS}
+    # spawned, not forked: MuJoCo's rendering contexts do not survive a fork
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {name: pool.submit(generate, name, out_dir, clips, seed, **options) for name in DATASETS}
+        return {name: future.result() for name, future in futures.items()}
