@@ -1,9 +1,11 @@
 """COLMAP's intrinsics of an Ego4D-layout video: in egolake's pixel convention, near the truth, the same every run."""
 from types import SimpleNamespace
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from egolake.errors import InputError
 from tasks.camera import colmap
 from tasks.synth import FailureRates, generate
 
@@ -57,3 +59,19 @@ def test_a_model_that_leaves_frames_out_is_followed_by_another_and_the_largest_i
         assert info["models"] >= 2  # COLMAP started again from another initial pair
         assert len(scene) <= info["registered"] < len(order)  # the scene's model, not the mirrored one (measured: 15)
         assert intrinsics.fx == pytest.approx(truth["fx"], rel=0.02)  # measured: -0.1 %, -1.0 %
+
+
+def test_a_video_corrupt_past_its_header_is_an_input_error_naming_it_and_nothing_is_cached(video, monkeypatch,
+                                                                                          tmp_path):
+    path, truth = video
+    data = bytearray(path.read_bytes())
+    start, span = int(len(data) * 0.4), int(len(data) * 0.15)
+    data[start:start + span] = np.random.default_rng(0).bytes(span)  # as the synthetic corpus corrupts a video
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(bytes(data))
+    monkeypatch.setenv("EGOLAKE_CACHE", str(tmp_path / "cache"))
+    source = SimpleNamespace(dataset="ego4d", video_id=truth["video_id"], fingerprint="f0", path=broken)
+    with pytest.raises(InputError, match=rf"{broken}, record {truth['video_id']}: video decoding failed while "
+                                         rf"sampling frames for COLMAP"):
+        colmap.estimate_video_intrinsics(source)
+    assert not (tmp_path / "cache").exists()  # a repaired file is estimated, not served a failure

@@ -1,4 +1,7 @@
 """Incremental planning: new videos form new parts, changed videos reprocess their part, unchanged do nothing."""
+import numpy as np
+import pytest
+
 from egolake.ids import shard_of
 from tasks.ingest.plan import failed_units, part_key, plan_units
 
@@ -68,3 +71,65 @@ def test_changed_units_keep_all_their_videos_and_units_get_their_clips_in_listin
     plan = DatasetPlan("ego4d", "/corpus", units, clips, {})
     for u in units:
         assert plan.clips_of(u) == [c for c in clips if c["video_id"] in u.videos]
+
+
+def test_videos_unreadable_at_listing_get_parts_of_their_own(lake):
+    videos = {f"v{i}": "fp1" for i in range(12)}
+    bad = {"v3", "v7"}
+    units = plan_units(lake, "ego4d", videos, num_shards=2, unreadable=frozenset(bad))
+    assert sorted(set(u.videos) for u in units if set(u.videos) & bad) == [{"v3"}, {"v7"}]
+    readable = [u for u in units if not set(u.videos) & bad]
+    assert {u.shard for u in readable} == {0, 1} and {v for u in readable for v in u.videos} == set(videos) - bad
+    assert all(u.part == part_key(u.videos) and shard_of(v, 2) == u.shard for u in units for v in u.videos)
+    assert units == plan_units(lake, "ego4d", videos, num_shards=2, unreadable=frozenset(bad)), "deterministic"
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbled"])
+def test_an_unreadable_video_fails_alone_and_the_other_videos_of_its_unit_commit(tmp_path, lake, damage):
+    """Truncated before its index, listing cannot read the video and plans it a part of its own; garbled in the
+    middle, it is found at decoding, inside the unit of both videos, which commits the other and records the
+    broken one in that same part of its own. Either way rerun-failed, after the repair, redoes that part alone."""
+    from egolake.errors import InputError
+    from tasks.extract.backends import ExtractConfig
+    from tasks.ingest.plan import failed_units
+    from tasks.ingest.stage import plan_dataset, replan_failed, rerun_items
+    from tasks.ingest.unit import IngestConfig, extract_unit
+    from tasks.synth import FailureRates, generate
+
+    corpus = generate("hdepic", tmp_path / "corpus", clips=2, seed=11, actions_per_video=1, fisheye_size=160,
+                      trajectory_hz=100.0, rates=FailureRates(*[0.0] * 5), progress=False)  # no injected failure
+    broken, good = sorted(corpus.root.rglob("*.mp4"))
+    backup = bytearray(broken.read_bytes())
+    if damage == "truncated":
+        broken.write_bytes(backup[:2000])
+    else:
+        start, span = int(len(backup) * 0.4), int(len(backup) * 0.15)
+        broken.write_bytes(backup[:start] + np.random.default_rng(0).bytes(span) + backup[start + span:])
+    config = IngestConfig(extract=ExtractConfig(camera_motion="slam"))
+    run = lake.start_run("ingest", {"sources": {"hdepic": str(corpus.root)}})
+    plan = plan_dataset(lake, "hdepic", corpus.root, 1, run_id=run)  # one shard: both videos in it
+    assert bool(plan.videos[broken.stem].unreadable) == (damage == "truncated")
+    assert sorted(list(u.videos) for u in plan.units) == (
+        sorted([[broken.stem], [good.stem]]) if damage == "truncated" else [sorted([broken.stem, good.stem])])
+    for unit in plan.units:
+        if broken.stem in unit.videos:
+            with pytest.raises(InputError, match=str(broken)):
+                extract_unit(lake, unit, plan.clips, plan.videos, config, run_id=run)
+        else:
+            assert extract_unit(lake, unit, plan.clips, plan.videos, config, run_id=run)["clips"] == 1
+    lake.finish_run(run, "failed", len(plan.units), 1, 1)
+    (failed,) = failed_units(lake)
+    assert list(failed["videos"]) == [broken.stem] and failed["part"] == part_key([broken.stem])
+    assert str(broken) in failed["error_message"] and failed["error_type"] == "InputError"
+    assert lake.read_table("clips").column("video_id").to_pylist() == [good.stem]
+    assert plan_units(lake, "hdepic", {v: s.fingerprint for v, s in plan.videos.items()}, 1) == [], \
+        "the committed video is not planned again, the failed one waits for rerun-failed"
+
+    broken.write_bytes(backup)  # repaired: the rerun redoes its part alone
+    rerun = lake.start_run("rerun-failed", {})
+    (again,) = replan_failed(lake, rerun_items(lake), rerun).values()
+    (redo,) = again.units
+    assert (redo.part, list(redo.videos)) == (failed["part"], [broken.stem])
+    assert extract_unit(lake, redo, again.clips, again.videos, config, run_id=rerun)["clips"] == 1
+    clips = lake.read_table("clips").column("clip_id").to_pylist()
+    assert len(clips) == len(set(clips)) == 2 and failed_units(lake) == []

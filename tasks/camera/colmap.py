@@ -22,6 +22,7 @@ import av
 import cv2
 import numpy as np
 
+from egolake.errors import InputError
 from tasks.adapters.base import safe_join
 from tasks.camera.pinhole import Intrinsics
 from tasks.errors import NoInitialPairError
@@ -117,6 +118,9 @@ def estimate_video_intrinsics(video) -> Intrinsics:
         return intrinsics_from_colmap(info["params"])
     try:
         intrinsics, info = estimate_from_frames(sample_frames(video.path))
+    except av.error.FFmpegError as exc:  # a video corrupt past its header: the unit's error names it
+        raise InputError(video.path, video.video_id, None, f"video decoding failed while sampling frames for "
+                                                           f"COLMAP: {exc}") from exc
     except NoInitialPairError as exc:
         info = {"error": str(exc).removeprefix("no_initial_pair: ")}
         raise

@@ -4,7 +4,9 @@ trajectories (silver), written in one attempt so that the two tables never disag
 Per video: open once, decode each clip's window only, undistort Aria fisheye frames (and the sensor depth and masks
 beside them) to a pinhole, estimate Ego4D intrinsics with COLMAP once per video, then run the EgoScaler stages.
 A clip that cannot be extracted is a 'failed' trajectory row with its error; an unreadable input (a corrupt video,
-a missing side file) fails the whole unit, so that `rerun-failed` retries it once the input is repaired.
+a missing side file) is a failed unit, so that `rerun-failed` retries it once the input is repaired. In a new unit
+of several videos (one that supersedes no commit) only the video of the unreadable input fails: the unit commits its
+other videos, and the failed one is recorded in a part of its own, which is what `rerun-failed` then retries.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from tasks.extract.action import ActionWindow, build_action, trim_clip
 from tasks.extract.backends import Backends, ExtractConfig, build_backends
 from tasks.extract.clip import ClipInput
 from tasks.extract.pipeline import extract, failed_row
-from tasks.ingest.plan import EXTRACT_STAGE, Unit
+from tasks.ingest.plan import EXTRACT_STAGE, Unit, part_key
 from tasks.video.decode import VideoWindows, open_video
 
 
@@ -198,6 +200,20 @@ def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, Vi
                                camera_poses)
 
 
+def _fail_alone(lake: Lake, unit: Unit, video_id: str, clips: int, error: InputError, config: IngestConfig,
+                run_id: str, flow_run_id: str | None) -> None:
+    """Record `error` as the failed attempt of a part holding `video_id` alone (the part a later plan would give
+    it), so that rerun-failed retries that video and not the unit's committed others."""
+    alone = replace(unit, part=part_key([video_id]), videos={video_id: unit.videos[video_id]})
+    try:
+        with lake.attempt(stage=EXTRACT_STAGE, dataset=unit.dataset, shard=unit.shard, part=alone.part,
+                          run_id=run_id, flow_run_id=flow_run_id, rows_in=clips, input_fingerprint=alone.fingerprint,
+                          params_version=config.version, videos=alone.videos):
+            raise error
+    except InputError:
+        pass  # recorded
+
+
 def _extract_leased(lake, lease, unit, clips, videos, config, run_id, flow_run_id, estimate_intrinsics,
                     camera_poses) -> dict:
     """The unit's work and commit, its lease held by the caller."""
@@ -214,7 +230,7 @@ def _extract_leased(lake, lease, unit, clips, videos, config, run_id, flow_run_i
         with att.timing("backends"):
             backends_for = _backend_chooser(config.extract)
             action = build_action(config.extract)
-        clip_rows, traj_rows = [], []
+        clip_rows, traj_rows, unreadable = [], [], {}
         with att.timing("extract"):
             for video_id in sorted(unit.videos):
                 mine = [c for c in unit_clips if c["video_id"] == video_id]
@@ -223,12 +239,28 @@ def _extract_leased(lake, lease, unit, clips, videos, config, run_id, flow_run_i
                 video = videos[video_id]
                 backends = backends_for(video)
                 poses = camera_poses or (dataset_camera_poses if backends.config.camera_motion == "slam" else None)
-                done_clips, done_traj = extract_video(video, mine, backends, action, config, estimate_intrinsics,
-                                                      poses)
+                try:
+                    done_clips, done_traj = extract_video(video, mine, backends, action, config, estimate_intrinsics,
+                                                          poses)
+                except InputError as exc:
+                    # a changed unit keeps its last commit whole until all of its inputs read
+                    if len(unit.videos) == 1 or unit.reason == "changed":
+                        raise
+                    unreadable[video_id] = exc
+                    continue
                 clip_rows += [{**c, "shard": unit.shard} for c in done_clips]
                 traj_rows += done_traj
+        if unreadable:  # the commit is of the videos that read
+            att.videos = {v: fp for v, fp in unit.videos.items() if v not in unreadable}
+            att.rows_in = sum(c["video_id"] in att.videos for c in unit_clips)
+            att.input_fingerprint = replace(unit, videos=att.videos).fingerprint
         att.write("clips", from_rows("clips", clip_rows))
         att.write("trajectories", from_rows("trajectories", traj_rows))
+    for video_id, exc in unreadable.items():
+        _fail_alone(lake, unit, video_id, sum(c["video_id"] == video_id for c in unit_clips), exc, config, run_id,
+                    flow_run_id)
+    if unreadable:
+        raise next(iter(unreadable.values()))
     ok = sum(r["status"] == "ok" for r in traj_rows)
     return {"dataset": unit.dataset, "shard": unit.shard, "part": unit.part, "clips": len(clip_rows), "ok": ok,
             "failed": len(traj_rows) - ok, "skipped": None}
