@@ -30,10 +30,12 @@ from egolake.lake import Lake  # noqa: E402
 
 DATASETS = ("ego4d", "egoexo4d", "hdepic", "nymeria")
 # The settings the comparison runs unless overridden after the bench's options (later options win): the small
-# preset on the bench's sim-pretrained VLM, frozen, as calibrated so far (docs/experiments.md, "Calibration": at
-# these post-training settings scratch scored 0.094 +- 0.031 on 80 fresh layouts, session 21).
+# preset on the bench's sim-pretrained VLM, frozen, as calibrated (docs/experiments.md: at these settings scratch
+# scored 0.125 +- 0.030 on the comparison's 100 evaluation layouts and the four mixtures took 56.5 min, session 22),
+# rollouts in two processes (1.25 times the rollouts per minute of one on 2 cores, bench/eval_env.py)
 SETTINGS = ["--preset", "small", "--pretrain-steps", "1000", "--posttrain-steps", "6000", "--demos-per-task", "25",
-            "--rollouts", "25", "--batch", "32", "--lr", "1e-3", "--lr-schedule", "cosine", "--warmup-steps", "100"]
+            "--rollouts", "25", "--batch", "32", "--lr", "1e-3", "--lr-schedule", "cosine", "--warmup-steps", "100",
+            "--workers", "2"]
 # the best VLM of the calibration so far: one view of each of 6,000 layouts of the four-task suite (session 18), a
 # hybrid tower trained first alone to see and locate the objects, then with the grounding (session 21)
 VLM_SETTINGS = ["--suite", "aloha", "--episodes-per-task", "1500", "--views-per-episode", "1", "--stem", "conv",
