@@ -73,22 +73,11 @@ def test_changed_units_keep_all_their_videos_and_units_get_their_clips_in_listin
         assert plan.clips_of(u) == [c for c in clips if c["video_id"] in u.videos]
 
 
-def test_videos_unreadable_at_listing_get_parts_of_their_own(lake):
-    videos = {f"v{i}": "fp1" for i in range(12)}
-    bad = {"v3", "v7"}
-    units = plan_units(lake, "ego4d", videos, num_shards=2, unreadable=frozenset(bad))
-    assert sorted(set(u.videos) for u in units if set(u.videos) & bad) == [{"v3"}, {"v7"}]
-    readable = [u for u in units if not set(u.videos) & bad]
-    assert {u.shard for u in readable} == {0, 1} and {v for u in readable for v in u.videos} == set(videos) - bad
-    assert all(u.part == part_key(u.videos) and shard_of(v, 2) == u.shard for u in units for v in u.videos)
-    assert units == plan_units(lake, "ego4d", videos, num_shards=2, unreadable=frozenset(bad)), "deterministic"
-
-
 @pytest.mark.parametrize("damage", ["truncated", "garbled"])
 def test_an_unreadable_video_fails_alone_and_the_other_videos_of_its_unit_commit(tmp_path, lake, damage):
-    """Truncated before its index, listing cannot read the video and plans it a part of its own; garbled in the
-    middle, it is found at decoding, inside the unit of both videos, which commits the other and records the
-    broken one in that same part of its own. Either way rerun-failed, after the repair, redoes that part alone."""
+    """Truncated before its index (listing cannot read it) or garbled in the middle (found at decoding), the broken
+    video of a unit of two fails in a part of its own and the unit commits the other; rerun-failed, after the
+    repair, redoes that part alone."""
     from egolake.errors import InputError
     from tasks.extract.backends import ExtractConfig
     from tasks.ingest.plan import failed_units
@@ -109,15 +98,11 @@ def test_an_unreadable_video_fails_alone_and_the_other_videos_of_its_unit_commit
     run = lake.start_run("ingest", {"sources": {"hdepic": str(corpus.root)}})
     plan = plan_dataset(lake, "hdepic", corpus.root, 1, run_id=run)  # one shard: both videos in it
     assert bool(plan.videos[broken.stem].unreadable) == (damage == "truncated")
-    assert sorted(list(u.videos) for u in plan.units) == (
-        sorted([[broken.stem], [good.stem]]) if damage == "truncated" else [sorted([broken.stem, good.stem])])
-    for unit in plan.units:
-        if broken.stem in unit.videos:
-            with pytest.raises(InputError, match=str(broken)):
-                extract_unit(lake, unit, plan.clips, plan.videos, config, run_id=run)
-        else:
-            assert extract_unit(lake, unit, plan.clips, plan.videos, config, run_id=run)["clips"] == 1
-    lake.finish_run(run, "failed", len(plan.units), 1, 1)
+    (unit,) = plan.units
+    assert sorted(unit.videos) == sorted([broken.stem, good.stem])
+    with pytest.raises(InputError, match=str(broken)):
+        extract_unit(lake, unit, plan.clips, plan.videos, config, run_id=run)
+    lake.finish_run(run, "failed", 1, 1, 1)
     (failed,) = failed_units(lake)
     assert list(failed["videos"]) == [broken.stem] and failed["part"] == part_key([broken.stem])
     assert str(broken) in failed["error_message"] and failed["error_type"] == "InputError"

@@ -1,11 +1,10 @@
 """Incremental planning: which (dataset, shard, part) units an ingest run must (re)process.
 
-A video always maps to the same shard (stable hash). The first run puts all videos of a shard into one part (but
-each video that listing found unreadable into a part of its own, so that it fails alone); a later run puts the *new*
-videos of a shard into a new part, whose key is a hash of their ids, so that two runs seeing the same new videos plan
-the same unit. A video whose fingerprint (file content + its annotation rows) changed makes its whole part reprocess
-under the same key, which supersedes the old commit. Unchanged videos are never touched. Units whose latest attempt
-failed are left to `rerun-failed` unless their input changed.
+A video always maps to the same shard (stable hash). The first run puts all videos of a shard into one part; a
+later run puts the *new* videos of a shard into a new part, whose key is a hash of their ids, so that two runs
+seeing the same new videos plan the same unit. A video whose fingerprint (file content + its annotation rows)
+changed makes its whole part reprocess under the same key, which supersedes the old commit. Unchanged videos are
+never touched. Units whose latest attempt failed are left to `rerun-failed` unless their input changed.
 """
 from __future__ import annotations
 
@@ -40,11 +39,8 @@ def part_key(video_ids) -> str:
     return "p" + hashlib.sha1("\n".join(sorted(video_ids)).encode()).hexdigest()[:12]
 
 
-def plan_units(lake: Lake, dataset: str, videos: dict[str, str], num_shards: int,
-               unreadable: frozenset[str] = frozenset()) -> list[Unit]:
-    """Units to run so that every video of `videos` (id -> fingerprint) is committed at its fingerprint. A new video
-    of `unreadable` (found so while listing) gets a part of its own: it fails alone, and the readable videos of its
-    shard commit in theirs."""
+def plan_units(lake: Lake, dataset: str, videos: dict[str, str], num_shards: int) -> list[Unit]:
+    """Units to run so that every video of `videos` (id -> fingerprint) is committed at its fingerprint."""
     latest = {k: m for k, m in lake.latest_attempts(EXTRACT_STAGE).items() if m["dataset"] == dataset}
     committed = {k: m for k, m in lake.committed(EXTRACT_STAGE).items() if m["dataset"] == dataset}
     owner: dict[str, tuple] = {}  # video -> unit key that last processed it
@@ -76,12 +72,10 @@ def plan_units(lake: Lake, dataset: str, videos: dict[str, str], num_shards: int
         units.append(Unit(dataset, shard, part, {v: videos[v] for v in members},
                           "changed" if status == "succeeded" else "failed", latest[key]["attempt"]))
     for shard, members in sorted(fresh.items()):
-        readable = [v for v in members if v not in unreadable]
-        for group in filter(None, [readable, *([v] for v in sorted(members) if v in unreadable)]):
-            part = part_key(group)
-            seen = latest.get((EXTRACT_STAGE, dataset, shard, part))
-            units.append(Unit(dataset, shard, part, {v: videos[v] for v in sorted(group)}, "new",
-                              seen["attempt"] if seen else 0))
+        part = part_key(members)
+        seen = latest.get((EXTRACT_STAGE, dataset, shard, part))
+        units.append(Unit(dataset, shard, part, {v: videos[v] for v in sorted(members)}, "new",
+                          seen["attempt"] if seen else 0))
     return sorted(units, key=lambda u: (u.shard, u.part))
 
 

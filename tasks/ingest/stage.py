@@ -57,8 +57,7 @@ def plan_dataset(lake: Lake, dataset: str, root: str | Path, num_shards: int | N
         att.rows_in = len(found.clips) + len(found.rejects)
         att.write("rejects", from_rows("rejects", [vars(r) for r in found.rejects]))
     fingerprints = {v: s.fingerprint for v, s in found.videos.items()}
-    unreadable = frozenset(v for v, s in found.videos.items() if s.unreadable)
-    units = plan_units(lake, dataset, fingerprints, num_shards, unreadable) if plan_new else []
+    units = plan_units(lake, dataset, fingerprints, num_shards) if plan_new else []
     return DatasetPlan(dataset, str(root), units, found.clips, found.videos)
 
 

@@ -202,8 +202,8 @@ def extract_unit(lake: Lake, unit: Unit, clips: list[dict], videos: dict[str, Vi
 
 def _fail_alone(lake: Lake, unit: Unit, video_id: str, clips: int, error: InputError, config: IngestConfig,
                 run_id: str, flow_run_id: str | None) -> None:
-    """Record `error` as the failed attempt of a part holding `video_id` alone (the part a later plan would give
-    it), so that rerun-failed retries that video and not the unit's committed others."""
+    """Record `error` as the failed attempt of a part holding `video_id` alone, so that rerun-failed retries that
+    video and not the unit's committed others."""
     alone = replace(unit, part=part_key([video_id]), videos={video_id: unit.videos[video_id]})
     try:
         with lake.attempt(stage=EXTRACT_STAGE, dataset=unit.dataset, shard=unit.shard, part=alone.part,
@@ -246,21 +246,20 @@ def _extract_leased(lake, lease, unit, clips, videos, config, run_id, flow_run_i
                     # a changed unit keeps its last commit whole until all of its inputs read
                     if len(unit.videos) == 1 or unit.reason == "changed":
                         raise
-                    unreadable[video_id] = exc
+                    unreadable[video_id] = (exc, len(mine))
                     continue
                 clip_rows += [{**c, "shard": unit.shard} for c in done_clips]
                 traj_rows += done_traj
         if unreadable:  # the commit is of the videos that read
             att.videos = {v: fp for v, fp in unit.videos.items() if v not in unreadable}
-            att.rows_in = sum(c["video_id"] in att.videos for c in unit_clips)
+            att.rows_in = len(unit_clips) - sum(n for _, n in unreadable.values())
             att.input_fingerprint = replace(unit, videos=att.videos).fingerprint
         att.write("clips", from_rows("clips", clip_rows))
         att.write("trajectories", from_rows("trajectories", traj_rows))
-    for video_id, exc in unreadable.items():
-        _fail_alone(lake, unit, video_id, sum(c["video_id"] == video_id for c in unit_clips), exc, config, run_id,
-                    flow_run_id)
+    for video_id, (exc, clips_of_video) in unreadable.items():
+        _fail_alone(lake, unit, video_id, clips_of_video, exc, config, run_id, flow_run_id)
     if unreadable:
-        raise next(iter(unreadable.values()))
+        raise next(iter(unreadable.values()))[0]
     ok = sum(r["status"] == "ok" for r in traj_rows)
     return {"dataset": unit.dataset, "shard": unit.shard, "part": unit.part, "clips": len(clip_rows), "ok": ok,
             "failed": len(traj_rows) - ok, "skipped": None}
