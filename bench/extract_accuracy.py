@@ -70,8 +70,9 @@ CONFIGS = {
     "surface": ExtractConfig(camera_motion="colored-icp", surface_icp=SurfaceICPParams(enabled=True)),
     # stage 4's tracked fit refined by photometric alignment of the object's own pixels (tasks/extract/photometric.py)
     "photometric": ExtractConfig(camera_motion="colored-icp", photometric=PhotometricParams(enabled=True)),
+    # the same also on the masks the motion segmenter predicts from the tracked fit (`predicted_masks`)
     "motion-photometric": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
-                                        photometric=PhotometricParams(enabled=True)),
+                                        photometric=PhotometricParams(enabled=True, predicted_masks=True)),
     "photometric-flat": ExtractConfig(camera_motion="colored-icp",
                                       photometric=PhotometricParams(enabled=True, shading=False)),
     "motion-surface": ExtractConfig(segmenter="motion", camera_motion="colored-icp",

@@ -2,8 +2,9 @@
 frames/s per stage and in total, and the ratio of extraction time to decode-only time of the same frames
 (encoded once as MP4 and decoded with OpenCV, as an adapter would), plus the accuracy against the known
 trajectory so that a faster setting is never read without its cost.
-It runs the default and the baseline (the default when issue 19 was filed: 15 px KLT windows, the densest object
-grid and, with colored ICP, ICP on every frame) on the same clips in one process, and prints both, with clips per CPU-minute
+It runs the default, the baseline (the default when issue 19 was filed: 15 px KLT windows, the densest object
+grid and, with colored ICP, ICP on every frame) and the default with stage 4's photometric refinement switched on
+(tasks/extract/photometric.py) on the same clips in one process, and prints all three, with clips per CPU-minute
 (all threads' CPU time) and peak memory; `--profile FILE` writes a cProfile summary of the default's extraction.
 Each figure is the fastest of `--repeats` passes (decode-only too): load from other jobs only slows a pass down.
 Usage: python bench/extract_speed.py [--clips 3] [--frames 30] [--size 240x320] [--segmenter oracle]
@@ -136,9 +137,15 @@ def main() -> None:
     old = measure(toys, build_backends(baseline), decode_total, args.repeats)
     report("baseline, the same process: 15 px KLT windows, the densest object grid" + (
         ", colored ICP on every frame" if args.camera_motion == "colored-icp" else ""), old, args.clips, args.frames)
+    photometric = dataclasses.replace(config, photometric=dataclasses.replace(config.photometric, enabled=True))
+    refined = measure(toys, build_backends(photometric), decode_total, args.repeats)
+    report("the default with stage 4's photometric refinement (off by default), the same process",
+           refined, args.clips, args.frames)
     print(f"\ndefault / baseline: {new['total'] / old['total']:.3f}x the time, tracking "
           f"{new['stages']['track'] / old['stages']['track']:.3f}x, registration "
           f"{new['stages']['register'] / max(old['stages']['register'], 1e-9):.3f}x")
+    print(f"with the photometric refinement / default: {refined['total'] / new['total']:.3f}x the time, rotation "
+          f"stage {refined['stages']['rotate'] / max(new['stages']['rotate'], 1e-9):.3f}x")
     print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     if args.profile:  # a pass of its own: the profiler's overhead stays out of the figures above
         profiler = cProfile.Profile()

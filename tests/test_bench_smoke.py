@@ -54,7 +54,8 @@ SMOKE = {
     "extract_speed.py": (
         ["--clips", "1", "--frames", "8", "--size", "120x160"],
         [rf"^total +{NUMBER} +{NUMBER} +{NUMBER}$",
-         rf"^accuracy: median position error {NUMBER} mm, median rotation error {NUMBER} deg"]),
+         rf"^accuracy: median position error {NUMBER} mm, median rotation error {NUMBER} deg",
+         rf"^with the photometric refinement / default: {NUMBER}x the time, rotation stage {NUMBER}x$"]),
     "lake_write_query.py": (
         ["--rows", "200", "--shards", "2"],
         [rf"^write: 200 episode rows in 2 shards, {NUMBER} s -> [\d,]+ rows/s",

@@ -29,6 +29,20 @@ def test_the_object_pixels_recover_the_turn_the_tracks_underestimate(shading):
     assert refined[0] < 1.0 and refined[1] < tracked[1], (tracked, refined)
 
 
+def test_masks_predicted_from_the_fit_are_not_refined_unless_asked():
+    """With the motion segmenter frame t's mask is the tracked fit's own prediction: the refinement switched on leaves
+    that fit as it is (the same rows as with it off) unless `predicted_masks` asks for it."""
+    toy = make_clip(num_frames=12, size=(240, 320), seed=1, object_rotation_deg=50.0)
+
+    def rotations(**photometric):
+        config = ExtractConfig(segmenter="motion", photometric=PhotometricParams(**photometric))
+        return extract(toy.clip, build_backends(config)).rotations
+
+    switched_on = rotations(enabled=True)
+    assert np.array_equal(switched_on, rotations(enabled=False))
+    assert not np.allclose(switched_on, rotations(enabled=True, predicted_masks=True))
+
+
 def test_surface_normals_of_a_tilted_plane_face_the_camera():
     k = Intrinsics(300.0, 300.0, 79.5, 59.5)
     v, u = np.mgrid[0:120, 0:160].astype(np.float64)

@@ -38,7 +38,10 @@ from tasks.geometry import rotation_angle_deg, transform_points
 class PhotometricParams:
     """What each is for and how its default was chosen: docs/extraction.md (`photometric`)."""
 
-    enabled: bool = False  # better on most clips of two fresh corpora, worse on flat-colour cylinders: docs
+    enabled: bool = False  # better rotation on three untuned corpora, at 8-12x the extraction time: docs
+    # frame t's mask predicted from the tracked fit itself (a segmenter with a start mask only) cannot tell the
+    # hand or the background from the object there: the refinement was worse on it, so it stays off then
+    predicted_masks: bool = False
     blur_px: tuple[float, ...] = (2.0, 1.0, 0.0)  # Gaussian sigma per pass, coarse to fine: the fit starts a pixel off
     iterations: int = 10  # Gauss-Newton steps per pass at most
     mask_erosion_px: int = 1  # silhouette pixels blend the object with what is behind it
@@ -227,7 +230,9 @@ class PhotometricRefiner:
             update, angle, shift = constrained_step(weighted.T @ jacobian, weighted.T @ residual, c, self.radius,
                                                     p.min_constraint)
             motion = update @ motion
-            if angle < 1e-5 and shift < 1e-6:
+            # a hundredth of a degree and of a millimetre: far under what a pixel pins, and where the steps only
+            # follow the exposure and light solved again at each (before: all ten steps on every pass, 10x the time)
+            if angle < np.radians(0.01) and shift < 1e-5:
                 break
         return motion
 

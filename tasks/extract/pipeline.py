@@ -517,8 +517,9 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     anchor = 0
     refiner = SurfaceRefiner(clip, depth, masks[0], start_from_camera,
                              backends.config.surface_icp) if backends.config.surface_icp.enabled else None
-    photometric = PhotometricRefiner(clip, depth, masks[0], start_from_camera,
-                                     backends.config.photometric) if backends.config.photometric.enabled else None
+    settings = backends.config.photometric
+    photometric = PhotometricRefiner(clip, depth, masks[0], start_from_camera, settings) \
+        if settings.enabled and (settings.predicted_masks or not predicted) else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
     seeded_count = len(object_uv)
     last_good = 0
@@ -560,8 +561,9 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         if refiner is not None:
             if predicted:  # frame t's object pixels as the tracked fit predicts them
                 masks.set(t, motion[t])
-            motion[t] = refiner.refine(t, masks[t], motion[t], transform_points(motion[base], result.seed_inliers),
-                                       result.current_inliers)
+            # the fit's points where they were at the start frame: the seed frame's, moved back by the object
+            tracked_start = transform_points(np.linalg.inv(motion[base]), result.seed_inliers)
+            motion[t] = refiner.refine(t, masks[t], motion[t], tracked_start, result.current_inliers)
         if photometric is not None:
             if predicted:
                 masks.set(t, motion[t])
