@@ -178,3 +178,25 @@ def test_a_start_that_no_later_frame_fits_to_gives_way_to_the_next_sight():
     trimmed = extract(trim_clip(toy.clip, Bounds(float(toy.clip.timestamps[8]), float(toy.clip.timestamps[-1]))),
                       build_backends(ExtractConfig()))
     assert late.row() == trimmed.row()
+
+
+def test_the_track_check_compares_the_fit_with_its_own_points_after_a_reseed(monkeypatch):
+    """The refinement's track check gets the tracked fit's points where they were at the start frame: moved by frame
+    t's fit they land on the points it tracked there, by their tracking residual (millimetres), also after the chain
+    re-seeded its points on a later frame (the seed frame's points moved forward instead were 15 cm off there, and
+    every refinement after a re-seed was refused)."""
+    from tasks.extract.surface import SurfaceRefiner
+
+    residuals = []
+    refine = SurfaceRefiner.refine
+
+    def spy(self, t, mask, motion, tracked_start, tracked_now):
+        residuals.append(np.median(np.linalg.norm(transform_points(motion, tracked_start) - tracked_now, axis=1)))
+        return refine(self, t, mask, motion, tracked_start, tracked_now)
+
+    monkeypatch.setattr(SurfaceRefiner, "refine", spy)
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1, object_rotation_deg=70.0)
+    extraction = extract(toy.clip, build_backends(ExtractConfig(surface_icp=SurfaceICPParams(enabled=True))))
+    reseeded = np.nonzero(np.diff(extraction.tracked_points) > 0)[0]
+    assert len(reseeded), extraction.tracked_points  # the chain re-seeded: the case this is about
+    assert len(residuals) == 19 and max(residuals) < 0.01, residuals
