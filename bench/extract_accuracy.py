@@ -43,7 +43,7 @@ from corpus_units import extract_units  # noqa: E402  (bench/, the script's fold
 from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.action import NarrationBoundsParams  # noqa: E402
-from tasks.extract.backends import ExtractConfig, PipelineParams  # noqa: E402
+from tasks.extract.backends import ExtractConfig, HandLabelParams, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
 from tasks.extract.photometric import PhotometricParams  # noqa: E402
 from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams  # noqa: E402
@@ -60,6 +60,9 @@ CONFIGS = {
     # what `egolake ingest` runs: the dataset's camera poses where it ships them (slam), colored ICP elsewhere
     "auto": ExtractConfig(camera_motion="auto"),
     "motion": ExtractConfig(segmenter="motion", camera_motion="colored-icp"),
+    # the same with the sidecars' hand labels, as every mask-free row was measured until session 23
+    "motion-hands": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                                  hand_labels=HandLabelParams(enabled=True)),
     # the original's rule with a start mask alone: drop a clip when a frame keeps under half of the start points
     "motion-original": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                      pipeline=PipelineParams(chain_start_mask=False)),
@@ -208,7 +211,8 @@ def refine_only(corpus: Path, dataset: str, config: ExtractConfig, max_videos: i
         if video.unreadable:
             continue
         shared = ingest_unit.VideoClips(video, target_fps, Intrinsics(1.0, 1.0, 0.0, 0.0),
-                                        object_masks=config.reads_object_masks)
+                                        object_masks=config.reads_object_masks,
+                                        hand_labels=config.reads_hand_labels)
         try:
             clips = [c for c in candidates.clips if c["video_id"] == video_id]
             neighbours = ingest_unit.narration_neighbours(clips)

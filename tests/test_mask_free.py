@@ -1,5 +1,6 @@
-"""A segmenter other than the oracle never sees the object masks a dataset ships: not in stage 2, not as stage 1's
-motion evidence (the window refinement), as on real Ego4D where there are none."""
+"""A segmenter other than the oracle never sees the mask sidecars a dataset ships (object and hand labels): not in
+stage 2, not as stage 1's motion evidence (the window refinement), not as the hands kept out of the background, as
+on real Ego4D where there are none; removing them changes no row."""
 import shutil
 
 from tasks.adapters import list_candidates
@@ -34,4 +35,28 @@ def test_only_the_oracle_segmenter_reads_the_object_masks(small_corpus, tmp_path
         unit.extract_video(video, clips, build_backends(config), build_action(config), IngestConfig(config),
                            lambda v: Intrinsics(100.0, 100.0, 79.5, 59.5), None)
     assert seen["oracle"] == [(True, True)] * len(clips)
-    assert seen["motion"] == [(False, True)] * len(clips)  # the hand labels stay: they are not the object's
+    assert seen["motion"] == [(False, False)] * len(clips)
+
+
+def test_without_the_mask_sidecars_the_motion_segmenter_gives_the_same_rows(small_corpus, tmp_path):
+    """The issue's check of a mask-free path: the same video extracted by the motion segmenter with its mask folder
+    there and after it is deleted, row for row."""
+    root = tmp_path / "ego4d"
+    shutil.copytree(small_corpus / "ego4d", root)
+    config = ExtractConfig(segmenter="motion", camera_motion="colored-icp")
+
+    def extracted():
+        found = list_candidates("ego4d", root)
+        video = next(v for v in found.videos.values() if v.video_id == video_id)
+        clips = [c for c in found.clips if c["video_id"] == video_id]
+        _, rows = unit.extract_video(video, clips, build_backends(config), build_action(config), IngestConfig(config),
+                                     lambda v: Intrinsics(300.0, 300.0, 159.5, 119.5), None)
+        return video.mask_dir, rows
+
+    video_id = next(v.video_id for v in list_candidates("ego4d", root).videos.values() if v.mask_dir is not None)
+    mask_dir, with_sidecars = extracted()
+    shutil.rmtree(root / mask_dir)
+    no_dir, without = extracted()
+    assert mask_dir is not None and no_dir is None
+    assert with_sidecars and any(r["status"] == "ok" for r in with_sidecars), [r["error"] for r in with_sidecars]
+    assert without == with_sidecars

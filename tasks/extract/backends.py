@@ -84,6 +84,15 @@ class PipelineParams:
 
 
 @dataclass(frozen=True)
+class HandLabelParams:
+    """Whether a segmenter other than the oracle still reads the hand labels of a dataset's mask sidecars (the
+    synthetic corpus ships them, real datasets do not): they keep the hand out of the motion segmenter's region,
+    of stage 1's evidence and of the tracked background (docs/extraction.md)."""
+
+    enabled: bool = False  # off: the path other than the oracle's reads no sidecar at all, as on real data
+
+
+@dataclass(frozen=True)
 class ExtractConfig:
     """One backend name per stage plus every knob. The defaults run offline on a CPU without weights."""
 
@@ -98,6 +107,7 @@ class ExtractConfig:
     surface_bridge: SurfaceBridgeParams = field(default_factory=SurfaceBridgeParams)  # stage 4 where tracks are lost
     photometric: PhotometricParams = field(default_factory=PhotometricParams)  # stage 4 refined by the object's pixels
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
+    hand_labels: HandLabelParams = field(default_factory=HandLabelParams)  # the sidecars' hands without the oracle
     depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
     grounded_sam: GroundedSamParams = field(default_factory=GroundedSamParams)
     cotracker: CoTrackerParams = field(default_factory=CoTrackerParams)
@@ -108,9 +118,14 @@ class ExtractConfig:
 
     @property
     def reads_object_masks(self) -> bool:
-        """Only the oracle segmenter reads the object masks a dataset ships (the synthetic corpus's `_masks/`):
-        with any other, no stage sees them, stage 1's motion evidence included, as on real Ego4D."""
+        """Only the oracle segmenter reads the object masks of a dataset's mask sidecars (the synthetic corpus's
+        `_masks/`): with any other no stage sees them, stage 1's motion evidence included, as on real Ego4D."""
         return self.segmenter == "oracle"
+
+    @property
+    def reads_hand_labels(self) -> bool:
+        """The sidecars' hand labels: with the oracle, and otherwise only when `hand_labels` asks for them."""
+        return self.reads_object_masks or self.hand_labels.enabled
 
     def fingerprint(self) -> str:
         """Stable hash of every setting that can change the rows: the ledger's parameter version, by which every

@@ -63,12 +63,12 @@ def _instance_ids(root: Path, mask_dir: Path, object_name: str | None) -> list[i
 
 
 class VideoClips:
-    """What every clip of one video shares: the open file, the undistortion maps, the intrinsics. `object_masks`:
-    whether the object masks of the video's mask folder are read (the hand labels beside them are, either way)."""
+    """What every clip of one video shares: the open file, the undistortion maps, the intrinsics. `object_masks`,
+    `hand_labels`: which labels of the video's mask folder are read (neither: the folder is not opened)."""
 
     def __init__(self, video: VideoSource, target_fps: float, intrinsics: Intrinsics | None = None,
-                 object_masks: bool = True):
-        self.video, self.object_masks = video, object_masks
+                 object_masks: bool = True, hand_labels: bool = True):
+        self.video, self.object_masks, self.hand_labels = video, object_masks, hand_labels
         self.stride = max(1, int(round(video.fps / target_fps)))
         self.undistorter = None
         if video.camera is not None and video.camera.model == "fisheye624":
@@ -94,11 +94,12 @@ class VideoClips:
         if self.video.depth_dir is not None:
             depth_mm = _read_stack(self.video.root, self.video.depth_dir, indices, cv2.IMREAD_UNCHANGED, record)
             depth = self._pinhole(depth_mm, nearest=True).astype(np.float32) / 1000.0
-        if self.video.mask_dir is not None:
+        if self.video.mask_dir is not None and (self.object_masks or self.hand_labels):
             ids = _instance_ids(self.video.root, self.video.mask_dir, clip["object"])
             raw_labels = _read_stack(self.video.root, self.video.mask_dir, indices, cv2.IMREAD_UNCHANGED, record)
             labels = self._pinhole(raw_labels, True)
-            hands = labels == HAND_ID
+            if self.hand_labels:
+                hands = labels == HAND_ID
             if ids and self.object_masks:
                 masks = np.isin(labels, ids)
         poses = camera_poses(self.video, indices) if camera_poses else None
@@ -126,7 +127,8 @@ def extract_video(video: VideoSource, clips: list[dict], backends: Backends, act
         except ExtractionError as exc:  # the paper's rule: no intrinsics, no clips from this video
             return clips, [failed_row(SimpleNamespace(clip_id=c["clip_id"], dataset=c["dataset"]), exc, backends)
                            for c in clips]
-    shared = VideoClips(video, config.target_fps, intrinsics, object_masks=backends.config.reads_object_masks)
+    shared = VideoClips(video, config.target_fps, intrinsics, object_masks=backends.config.reads_object_masks,
+                         hand_labels=backends.config.reads_hand_labels)
     traj_rows, clip_rows = [], []
     neighbours = narration_neighbours(clips)
     with open_video(video.path, video.fps) as windows:
