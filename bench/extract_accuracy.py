@@ -43,7 +43,7 @@ from corpus_units import extract_units  # noqa: E402  (bench/, the script's fold
 from egolake.lake import Lake  # noqa: E402
 from tasks.adapters import list_candidates  # noqa: E402
 from tasks.extract.action import NarrationBoundsParams  # noqa: E402
-from tasks.extract.backends import ExtractConfig, HandLabelParams, PipelineParams  # noqa: E402
+from tasks.extract.backends import ExtractConfig, HandLabelParams, LeadInParams, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
 from tasks.extract.photometric import PhotometricParams  # noqa: E402
 from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams  # noqa: E402
@@ -63,6 +63,9 @@ CONFIGS = {
     # the same with the sidecars' hand labels, as every mask-free row was measured until session 23
     "motion-hands": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                   hand_labels=HandLabelParams(enabled=True)),
+    # mask-free without the lead-in frames (the default before session 24): the arm that holds the object is in its region
+    "motion-no-lead-in": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                                       lead_in=LeadInParams(enabled=False)),
     # the original's rule with a start mask alone: drop a clip when a frame keeps under half of the start points
     "motion-original": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                      pipeline=PipelineParams(chain_start_mask=False)),

@@ -303,6 +303,23 @@ def test_trim_clip_slices_everything_alike():
         trim_clip(clip, Bounds(float(clip.timestamps[2]), float(clip.timestamps[2])))
 
 
+def test_trim_clip_keeps_lead_in_frames_before_the_new_start():
+    """Per lead, the earlier frame nearest that long before the start, from the dropped frames or the clip's own
+    lead-in, with every per-frame array, in time order; none asked, none kept; none earlier, none made up."""
+    clip = make_clip(num_frames=8, size=(30, 40), seed=1).clip  # frames 0.05 s apart
+    part = trim_clip(clip, Bounds(float(clip.timestamps[5]), float(clip.timestamps[7])), lead_in_s=(0.2, 0.1))
+    assert np.array_equal(part.lead_in.timestamps, clip.timestamps[[1, 3, 5]])
+    assert np.array_equal(part.lead_in.frames, clip.frames[[1, 3, 5]])
+    assert np.array_equal(part.lead_in.depth, clip.depth[[1, 3, 5]]) and part.lead_in.lead_in is None
+    earlier = dataclasses.replace(clip, timestamps=clip.timestamps - 1.0)
+    with_own = dataclasses.replace(clip, lead_in=trim_clip(earlier, Bounds(-0.9, -0.6), lead_in_s=(0.1,)).lead_in)
+    assert np.allclose(with_own.lead_in.timestamps, [-1.0, -0.9])
+    part = trim_clip(with_own, Bounds(float(clip.timestamps[1]), float(clip.timestamps[7])), lead_in_s=(0.9, 0.05))
+    assert np.allclose(part.lead_in.timestamps, [-1.0, 0.0, clip.timestamps[1]])  # the clip's own lead-in first
+    assert trim_clip(clip, Bounds(float(clip.timestamps[5]), float(clip.timestamps[7]))).lead_in is None
+    assert trim_clip(clip, Bounds(0.0, float(clip.timestamps[7])), lead_in_s=(0.2,)).lead_in is None
+
+
 def _two_motions(motion=(26, 41), pause=None, neighbour_gap_steps=12):
     """Energy over a 4 s window at 15 fps (60 steps; the narration time, the window's centre, at step 30): the
     narrated motion on steps [motion), with a rest on steps [pause) inside it, and a neighbour's motion, larger,

@@ -6,7 +6,7 @@ import pytest
 
 from tasks.errors import BackendError
 from tasks.extract import ExtractConfig
-from tasks.extract.backends import FACTORIES
+from tasks.extract.backends import FACTORIES, LeadInParams
 from tasks.extract.config_io import extract_config
 
 
@@ -65,3 +65,13 @@ def test_the_parameter_version_counts_the_surface_refinement_only_when_it_is_on(
     on = ExtractConfig(surface_icp=SurfaceICPParams(enabled=True)).fingerprint()
     assert on != default != ExtractConfig(klt=dataclasses.replace(ExtractConfig().klt, window_px=11)).fingerprint()
     assert ExtractConfig(surface_icp=SurfaceICPParams(enabled=True, min_constraint=0.5)).fingerprint() != on
+
+
+def test_the_parameter_version_counts_the_lead_in_only_where_the_motion_segmenter_reads_it():
+    on, off = LeadInParams(enabled=True), LeadInParams(enabled=False)
+    assert ExtractConfig(lead_in=on).lead_in_s == () and ExtractConfig(lead_in=on).fingerprint() == \
+        ExtractConfig(lead_in=off).fingerprint()
+    motion = ExtractConfig(segmenter="motion", lead_in=on)
+    assert motion.lead_in_s == (0.5, 0.25)
+    assert motion.fingerprint() != ExtractConfig(segmenter="motion", lead_in=off).fingerprint()
+    assert extract_config({"segmenter": "motion", "lead_in": {"enabled": True, "seconds": [0.4]}}).lead_in_s == (0.4,)

@@ -6,7 +6,7 @@ import pytest
 
 from egolake.lake import Lake
 from tasks.adapters import list_candidates
-from tasks.extract.backends import ExtractConfig, HandLabelParams
+from tasks.extract.backends import ExtractConfig
 from tasks.ingest.plan import plan_units
 from tasks.ingest.unit import IngestConfig, extract_unit
 from tasks.synth import FailureRates, generate
@@ -66,12 +66,13 @@ def test_a_clip_that_cannot_be_extracted_names_its_frames(extracted):
 
 
 def test_the_motion_segmenter_meets_its_target_without_masks(corpus):
-    """No object masks: the `motion` segmenter finds each object by its own motion, with the sidecars' hand labels
-    asked for (`hand_labels`) to keep the hand out; without them it takes the hand that moves the book (17.5 cm
-    off), as on real data, which has no hand labels (test_mask_free). Target: median position <= 2 cm. The book
-    extracts; the bottle fails as with the oracle's masks (hidden by the hand), the scissors because no frame pair
-    keeps enough reliable flow to fit the camera: no evidence of motion, so no mask rather than a guess."""
-    config = ExtractConfig(segmenter="motion", camera_motion="auto", hand_labels=HandLabelParams(enabled=True))
+    """No sidecar read (test_mask_free): the `motion` segmenter finds each object by its own motion and keeps out of
+    its region what arrived before the start (its lead-in frames): the arm, which then moves with the object;
+    without them (`lead_in.enabled` off) it takes the arm that moves the book, 17.5 cm off. Target: median
+    position <= 2 cm. The book extracts; the bottle fails as with the oracle's masks (hidden by the hand), the
+    scissors because no frame pair keeps enough reliable flow to fit the camera: no evidence of motion, so no mask
+    rather than a guess."""
+    config = ExtractConfig(segmenter="motion", camera_motion="auto")
     truth, rows = _extract(corpus, IngestConfig(extract=config), "lake-motion")
     ok = [r for r in rows if r["status"] == "ok"]
     assert len(ok) >= 1, [r["error"] for r in rows]

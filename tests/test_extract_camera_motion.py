@@ -37,6 +37,18 @@ def test_colored_icp_recovers_a_known_camera_motion_from_rest(head_motion_pair):
     assert fitness > 0.8 and rmse < 0.02
 
 
+def test_colored_icp_repeats_its_result_bit_for_bit(head_motion_pair):
+    """Open3D's threaded sums gave the same registration 1e-16-1e-15 apart from call to call, and a rerun's rows
+    differed; the same clouds must give the same transformation."""
+    clip, _ = head_motion_pair
+    params = ColoredICPParams()
+    everything = np.ones(clip.depth.shape[1:], dtype=bool)
+    source = point_cloud(clip.frames[1], clip.depth[1], everything, clip.intrinsics, params)
+    target = point_cloud(clip.frames[0], clip.depth[0], everything, clip.intrinsics, params)
+    first, *others = (colored_icp(source, target, np.eye(4), params)[0] for _ in range(6))
+    assert all(np.array_equal(first, other) for other in others)
+
+
 def test_colored_icp_backend_chains_to_the_start_frame_and_reports_diagnostics(head_motion_pair):
     clip, true_motion = head_motion_pair
     no_tracks = Tracks(np.zeros((2, 0, 2)), np.zeros((2, 0), dtype=bool))

@@ -39,6 +39,20 @@ def test_motion_segmenter_pipeline_recovers_the_trajectory(moving_object_clip):
     assert extraction.row()["backends"]["segmenter"] == "motion"
 
 
+def test_the_arm_that_came_to_the_object_is_kept_out_of_its_region():
+    """The forearm grips the box and moves rigidly with it: by motion alone the two are one region (the arm pulls
+    the trajectory 5 cm off). What the start frame shows that its lead-in frame, half a second earlier, did not is
+    the arm; kept out, the region is the box and the trajectory within millimetres."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=0, reaching_arm=True)
+    box = toy.clip.masks[0]
+    backends = build_backends(ExtractConfig(segmenter="motion", camera_motion="slam"))
+    for clip, iou, error_mm in [(dataclasses.replace(toy.clip, lead_in=None), (0.0, 0.7), (30.0, np.inf)),
+                                (toy.clip, (0.85, 1.0), (0.0, 5.0))]:
+        assert iou[0] <= _iou(MotionSegmenter().segment(clip, clip.depth), box) <= iou[1]
+        position = np.linalg.norm(extract(clip, backends).positions - toy.start_positions, axis=1)
+        assert error_mm[0] <= 1000 * np.median(position) <= error_mm[1]
+
+
 def test_nothing_moving_is_an_empty_mask():
     still = make_clip(num_frames=6, size=(120, 160), object_translation=(0, 0, 0), object_rotation_deg=0.0, seed=2)
     with pytest.raises(EmptyMaskError):

@@ -152,14 +152,17 @@ def _ease(fraction: np.ndarray) -> np.ndarray:
 def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: float = 20.0, camera_motion: bool = True,
               object_translation=(0.10, 0.04, 0.08), object_rotation_deg: float = 35.0, seed: int = 0,
               clip_id: str = "toy-clip", occluded_frames: tuple[int, int] | None = None,
-              held_by_hand: bool = False) -> ToyClip:
+              held_by_hand: bool = False, reaching_arm: bool = False) -> ToyClip:
     """A clip of a box picked up, carried and turned while the camera sways like a head; frame 0 is the start.
 
     `occluded_frames` (first, last): over those frames a textured plate (the "hand", marked in `hand_masks`) slides
     across halfway between the camera and the box and hides it completely; elsewhere it is out of view.
     `held_by_hand`: a textured block (the "hand", marked in `hand_masks`) 8 cm in front of the box, tilted, moves
     rigidly with it over the whole clip, as the hand that carries it: 4-8 % of the box shows at the ends of a
-    20-frame clip, none mid-clip."""
+    20-frame clip, none mid-clip.
+    `reaching_arm`: a textured bar (the wearer's forearm, marked in no mask) grips the box from the side and moves
+    rigidly with it over the whole clip; the clip's `lead_in` pairs its start frame with one from half a second
+    before, when the box rested where it starts and the arm was still 15 cm nearer the wearer."""
     rng = np.random.default_rng(seed)
     height, width = size
     focal = 0.9 * width
@@ -188,11 +191,16 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     if held_by_hand:
         hand = Box(np.array([0.055, 0.045, 0.012]), smooth_texture(rng))
         object_from_hand = _in_front(world_from_object[num_frames // 2], eye, 0.08)
+    if reaching_arm:
+        arm = Box(np.array([0.07, 0.02, 0.02]), smooth_texture(rng))
+        object_from_arm = rigid(np.eye(3), np.array([moving.half_extents[0] + arm.half_extents[0], 0.0, 0.0]))
     frames, depth, masks, hands = [], [], [], []
     for i in range(num_frames):
         boxes = [(moving, world_from_object[i]), (static, world_from_static)]
         if held_by_hand:
             boxes.append((hand, world_from_object[i] @ object_from_hand))
+        if reaching_arm:
+            boxes.append((arm, world_from_object[i] @ object_from_arm))
         if occluded_frames is not None and occluded_frames[0] <= i <= occluded_frames[1]:
             # Facing the camera, halfway to the box, sliding 1 cm per frame across the view.
             camera_from_plate = rigid(np.eye(3), np.zeros(3))
@@ -206,6 +214,15 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     clip = ClipInput(clip_id=clip_id, object_name="box", frames=frames, timestamps=np.arange(num_frames) / fps,
                      intrinsics=intrinsics, depth=depth, masks=masks, world_from_camera=world_from_camera,
                      dataset="toy", hand_masks=hands if occluded_frames is not None or held_by_hand else None)
+    if reaching_arm:
+        earlier_camera = look_at(eye + sway[0] + np.array([0.01, 0.0, 0.005]), target + gaze[0])
+        reaching = rigid(np.eye(3), np.array([0.0, -0.15, 0.02])) @ world_from_object[0] @ object_from_arm
+        rgb, z, surface = render(earlier_camera, intrinsics, size, table_texture,
+                                 [(moving, world_from_object[0]), (static, world_from_static), (arm, reaching)])
+        clip.lead_in = ClipInput(clip_id=clip_id, object_name="box", frames=np.stack([rgb, frames[0]]),
+                                 timestamps=np.array([-0.5, 0.0]), intrinsics=intrinsics, depth=np.stack([z, depth[0]]),
+                                 masks=np.stack([surface == 0, masks[0]]),
+                                 world_from_camera=np.stack([earlier_camera, world_from_camera[0]]), dataset="toy")
     start_positions, start_rotations = ground_truth(clip, world_from_object)
     return ToyClip(clip, world_from_object, start_positions, start_rotations)
 

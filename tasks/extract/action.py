@@ -73,16 +73,33 @@ class ActionBoundsBackend(Protocol):
         """Refined bounds inside the window, or Bounds(valid=False) to reject the candidate."""
 
 
-def trim_clip(clip: ClipInput, bounds: Bounds) -> ClipInput:
-    """The frames of `clip` inside [t_start, t_end] (at least 2), every per-frame array beside them sliced alike."""
+def trim_clip(clip: ClipInput, bounds: Bounds, lead_in_s: tuple[float, ...] = ()) -> ClipInput:
+    """The frames of `clip` inside [t_start, t_end] (at least 2), every per-frame array beside them sliced alike.
+    With `lead_in_s`, the trimmed clip's `lead_in` holds, for each of those leads, the earlier frame (of those the
+    trim drops and of the clip's own lead-in) nearest that long before its start, then the start frame; none when
+    no frame is earlier."""
     keep = np.nonzero((clip.timestamps >= bounds.t_start - 1e-6) & (clip.timestamps <= bounds.t_end + 1e-6))[0]
     if len(keep) < 2:
         raise ExtractionError(f"clip {clip.clip_id}: refined window [{bounds.t_start:.3f}, {bounds.t_end:.3f}] s "
                               f"holds {len(keep)} frame(s), fewer than 2")
-    part = slice(keep[0], keep[-1] + 1)
-    per_frame = {f.name: getattr(clip, f.name)[part] for f in dataclasses.fields(clip)
-                 if isinstance(getattr(clip, f.name), np.ndarray) and len(getattr(clip, f.name)) == clip.num_frames}
-    return dataclasses.replace(clip, **per_frame)  # every per-frame array (frames, depth, masks, poses, ...)
+    trimmed = dataclasses.replace(clip, **_sliced(clip, slice(keep[0], keep[-1] + 1)), lead_in=None)
+    earlier = [(float(clip.timestamps[k]), clip, k) for k in range(keep[0])]
+    if clip.lead_in is not None:
+        earlier += [(float(t), clip.lead_in, k) for k, t in enumerate(clip.lead_in.timestamps[:-1])]
+    if not lead_in_s or not earlier:
+        return trimmed
+    start = float(clip.timestamps[keep[0]])
+    nearest = {min(range(len(earlier)), key=lambda i: abs(earlier[i][0] - (start - lead))) for lead in lead_in_s}
+    parts = [_sliced(earlier[i][1], [earlier[i][2]]) for i in sorted(nearest, key=lambda i: earlier[i][0])]
+    parts.append(_sliced(clip, [keep[0]]))
+    return dataclasses.replace(trimmed, lead_in=dataclasses.replace(
+        clip, **{name: np.concatenate([part[name] for part in parts]) for name in parts[-1]}, lead_in=None))
+
+
+def _sliced(clip: ClipInput, part) -> dict[str, np.ndarray]:
+    """Every per-frame array of `clip` (frames, depth, masks, poses, ...) at `part` (a slice or indices)."""
+    return {f.name: getattr(clip, f.name)[part] for f in dataclasses.fields(clip)
+            if isinstance(getattr(clip, f.name), np.ndarray) and len(getattr(clip, f.name)) == clip.num_frames}
 
 
 # ---------------------------------------------------------------------------------------------------- narration

@@ -93,6 +93,18 @@ class HandLabelParams:
 
 
 @dataclass(frozen=True)
+class LeadInParams:
+    """Whether a clip carries a frame from before its start (`ClipInput.lead_in`): without hand labels, the motion
+    segmenter keeps out of its region what the start frame shows that the earlier frame did not (the arm that came
+    to the object, which then moves with it). On real data too: it reads only the video (docs/extraction.md)."""
+
+    enabled: bool = True  # only the motion segmenter reads it (ExtractConfig.lead_in_s)
+    # how long before the start: the reach to an object takes longer; the nearer frame for when the head turns too
+    # fast for the flow to follow it over the longer lead
+    seconds: tuple[float, ...] = (0.5, 0.25)
+
+
+@dataclass(frozen=True)
 class ExtractConfig:
     """One backend name per stage plus every knob. The defaults run offline on a CPU without weights."""
 
@@ -108,6 +120,7 @@ class ExtractConfig:
     photometric: PhotometricParams = field(default_factory=PhotometricParams)  # stage 4 refined by the object's pixels
     motion: MotionSegmenterParams = field(default_factory=MotionSegmenterParams)
     hand_labels: HandLabelParams = field(default_factory=HandLabelParams)  # the sidecars' hands without the oracle
+    lead_in: LeadInParams = field(default_factory=LeadInParams)  # a frame before the start: where the arm came from
     depth_anything: DepthAnythingParams = field(default_factory=DepthAnythingParams)
     grounded_sam: GroundedSamParams = field(default_factory=GroundedSamParams)
     cotracker: CoTrackerParams = field(default_factory=CoTrackerParams)
@@ -127,12 +140,20 @@ class ExtractConfig:
         """The sidecars' hand labels: with the oracle, and otherwise only when `hand_labels` asks for them."""
         return self.reads_object_masks or self.hand_labels.enabled
 
+    @property
+    def lead_in_s(self) -> tuple[float, ...]:
+        """How long before its start a clip's lead-in frames are taken (none: no lead-in). Only the motion segmenter
+        reads them: for another they would be decoded (and their depth estimated) for nothing."""
+        return tuple(self.lead_in.seconds) if self.lead_in.enabled and self.segmenter == "motion" else ()
+
     def fingerprint(self) -> str:
         """Stable hash of every setting that can change the rows: the ledger's parameter version, by which every
         extracted unit with another is redone. A section with an `enabled` switch counts only when it is on: off, it
         changes nothing, so adding one (the surface refinement) does not make a lake's extracted units stale."""
         settings = {name: value for name, value in asdict(self).items()
                     if getattr(getattr(self, name), "enabled", True)}
+        if not self.lead_in_s:
+            settings.pop("lead_in", None)  # on, it changes nothing where no segmenter reads it
         return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -4,6 +4,7 @@ in one coordinate system regardless of the wearer's head motion."""
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,18 @@ def point_cloud(rgb: np.ndarray, depth: np.ndarray, region: np.ndarray, intrinsi
     return cloud
 
 
+@contextmanager
+def _one_thread():
+    """Open3D's parallel reductions (TBB) sum in the order the threads run: the same clouds registered twice gave
+    transformations 1e-15 apart, which a rerun's rows then showed. On one thread the sums, and the rows, repeat."""
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
+
+
 def colored_icp(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, init: np.ndarray,
                 params: ColoredICPParams) -> tuple[np.ndarray, float, float]:
     """Open3D colored ICP (Park et al. 2017) over the radius schedule: target_from_source, fitness (share of source
@@ -80,11 +93,12 @@ def colored_icp(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud
     transformation = init
     for radius in params.max_correspondence_m:
         try:
-            result = o3d.pipelines.registration.registration_colored_icp(
-                source, target, radius, transformation,
-                o3d.pipelines.registration.TransformationEstimationForColoredICP(),
-                o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
-                                                                  max_iteration=params.iterations))
+            with _one_thread():
+                result = o3d.pipelines.registration.registration_colored_icp(
+                    source, target, radius, transformation,
+                    o3d.pipelines.registration.TransformationEstimationForColoredICP(),
+                    o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
+                                                                      max_iteration=params.iterations))
         except RuntimeError as exc:  # Open3D raises when no correspondence is left within the radius
             # Open3D's message is coloured and prefixed with its C++ signature and source line: keep the sentence.
             message = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().rsplit(": ", 1)[-1]

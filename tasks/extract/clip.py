@@ -17,6 +17,9 @@ class ClipInput:
     the `oracle` segmenter). world_from_camera: (T, 4, 4) camera poses, OpenCV camera axes (needed by `slam`).
     hand_masks: (T, H, W) bool pixels of the wearer's hands where the data marks them (the synthetic corpus, or a
     hand segmenter); optional: they are kept out of the static background used for camera-motion removal.
+    lead_in: frames from before the start, then the start frame itself, with the same per-frame arrays:
+    what the start frame shows that was not there a moment earlier is the wearer's arm, which came to the object
+    (the motion segmenter's hand evidence where no hand labels are read; `trim_clip` keeps it).
     """
 
     clip_id: str
@@ -29,6 +32,7 @@ class ClipInput:
     world_from_camera: np.ndarray | None = None
     dataset: str = ""
     hand_masks: np.ndarray | None = None
+    lead_in: ClipInput | None = None
 
     def __post_init__(self):
         frames = np.asarray(self.frames)

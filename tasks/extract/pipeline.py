@@ -10,7 +10,7 @@ import functools
 import time
 from collections.abc import Callable
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -623,6 +623,8 @@ def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
     timings: dict[str, float] = {}
     with _timed(timings, "depth"):
         depth = backends.depth.estimate(clip)
+        if clip.lead_in is not None:  # the segmenter compares its frames as it does the clip's: depth alike
+            clip = replace(clip, lead_in=replace(clip.lead_in, depth=backends.depth.estimate(clip.lead_in)))
 
     with _timed(timings, "segment"):
         mask = np.asarray(backends.segmenter.segment(clip, depth), dtype=bool)

@@ -391,10 +391,30 @@ class MotionSegmenter:
         hand = None
         if clip.hand_masks is not None and np.any(clip.hand_masks[0]):
             hand = np.asarray(clip.hand_masks[0], dtype=bool)
+        elif clip.lead_in is not None and clip.lead_in.depth is not None:
+            hand = self.arrived(clip.lead_in)
         region = self.chosen(evidence, hand, depth[0])
         if not self.params.complete_object or not region.any():
             return region
         return self.completed(region, evidence, clip, depth, hand)
+
+    def arrived(self, lead_in: ClipInput) -> np.ndarray | None:
+        """Start-frame pixels whose surface was not there in an earlier frame (`lead_in`: earlier frames, then the
+        start frame): that frame shows a farther surface where the camera's motion puts them (the table the arm now
+        covers), or their flow is not the camera's; over every earlier frame whose flow to the start can fit the
+        camera. The object rests until the action starts, so this is the arm that came to it, which the hand labels
+        would have marked. None when no pair fits or nothing came."""
+        p = self.params
+        gray = [cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in lead_in.frames]
+        depth = np.asarray(lead_in.depth, dtype=np.float32)
+        known = np.isfinite(depth[-1]) & (depth[-1] > 0)
+        came = np.zeros(known.shape, dtype=bool)
+        for k in range(lead_in.num_frames - 1):
+            pair = independent_motion(gray[-1], gray[k], depth[-1], depth[k], lead_in.intrinsics, p)
+            if pair.reliable.sum() >= p.min_reliable_fraction * known.sum():
+                came |= (pair.vacated | pair.moving) & ~pair.static
+        came = cv2.morphologyEx(came.astype(np.uint8), cv2.MORPH_OPEN, disk(p.opening_px)) > 0
+        return came if came.sum() >= p.min_vacated_px else None
 
     def chosen(self, evidence: MotionEvidence, hand: np.ndarray | None, depth0: np.ndarray) -> np.ndarray:
         """The footprint the object left, with the moving component it touches; else the moving component: with

@@ -87,9 +87,26 @@ class VideoClips:
         remap = self.undistorter.nearest if nearest else self.undistorter.rgb
         return np.stack([remap(im) for im in images])
 
-    def clip_input(self, windows: VideoWindows, clip: dict, camera_poses) -> ClipInput:
+    def clip_input(self, windows: VideoWindows, clip: dict, camera_poses,
+                   lead_in_s: tuple[float, ...] = ()) -> ClipInput:
+        """The clip's window; with `lead_in_s` its `lead_in` holds the frame each lead before the window (decoded
+        apart, so the window's frames are those it has without them) and the window's first frame."""
         record = f"clip {clip['annotation_uid']}"
-        frames, indices, times = windows.window(clip["t_start"], clip["t_end"], self.stride, record)
+        fps = self.video.fps
+        earlier = sorted({round((clip["t_start"] - lead) * fps) / fps for lead in lead_in_s if clip["t_start"] >= lead})
+        pre = [self._decoded(windows.window(t, t, 1, record), clip, camera_poses, record) for t in earlier]
+        window = self._decoded(windows.window(clip["t_start"], clip["t_end"], self.stride, record), clip,
+                               camera_poses, record)
+        lead_in = None
+        if pre:
+            lead_in = ClipInput(**{**window, **{name: np.concatenate([part[name] for part in pre] + [value[:1]])
+                                                for name, value in window.items() if isinstance(value, np.ndarray)}})
+        return ClipInput(**window, lead_in=lead_in)
+
+    def _decoded(self, decoded: tuple[np.ndarray, np.ndarray, np.ndarray], clip: dict, camera_poses,
+                 record: str) -> dict:
+        """ClipInput's fields for decoded (frames, frame indices, timestamps), with the sidecars beside them."""
+        frames, indices, times = decoded
         depth = masks = hands = None
         if self.video.depth_dir is not None:
             depth_mm = _read_stack(self.video.root, self.video.depth_dir, indices, cv2.IMREAD_UNCHANGED, record)
@@ -103,9 +120,9 @@ class VideoClips:
             if ids and self.object_masks:
                 masks = np.isin(labels, ids)
         poses = camera_poses(self.video, indices) if camera_poses else None
-        return ClipInput(clip_id=clip["clip_id"], object_name=clip["object"] or "", frames=self._pinhole(frames, False),
-                         timestamps=times, intrinsics=self.intrinsics, depth=depth, masks=masks,
-                         world_from_camera=poses, dataset=clip["dataset"], hand_masks=hands)
+        return dict(clip_id=clip["clip_id"], object_name=clip["object"] or "", frames=self._pinhole(frames, False),
+                    timestamps=times, intrinsics=self.intrinsics, depth=depth, masks=masks, world_from_camera=poses,
+                    dataset=clip["dataset"], hand_masks=hands)
 
 
 def _with_intrinsics(clip: dict, k: Intrinsics | None) -> dict:
@@ -133,9 +150,10 @@ def extract_video(video: VideoSource, clips: list[dict], backends: Backends, act
     neighbours = narration_neighbours(clips)
     with open_video(video.path, video.fps) as windows:
         for clip in sorted(clips, key=lambda c: c["t_start"]):
-            clip_in = shared.clip_input(windows, clip, camera_poses)
+            clip_in = shared.clip_input(windows, clip, camera_poses, backends.config.lead_in_s)
             try:
-                clip_in, clip = _refine_bounds(action, clip_in, clip, neighbours[clip["clip_id"]])
+                clip_in, clip = _refine_bounds(action, clip_in, clip, neighbours[clip["clip_id"]],
+                                               backends.config.lead_in_s)
                 traj_rows.append(extract(clip_in, backends).row())
             except ExtractionError as exc:
                 traj_rows.append(failed_row(clip_in, exc, backends))
@@ -153,11 +171,11 @@ def narration_neighbours(clips: list[dict]) -> dict[str, tuple[float | None, flo
     return out
 
 
-def _refine_bounds(action, clip_in: ClipInput, clip: dict,
-                   neighbours: tuple[float | None, float | None]) -> tuple[ClipInput, dict]:
+def _refine_bounds(action, clip_in: ClipInput, clip: dict, neighbours: tuple[float | None, float | None],
+                   lead_in_s: tuple[float, ...] = ()) -> tuple[ClipInput, dict]:
     """Stage 1's temporal half: dataset segments stay as they are; windows around a narration time are refined
     from the video (or by a VLM), between the `neighbours`' narration times, and the clip row records the
-    refined bounds."""
+    refined bounds. The refined clip keeps lead-in frames `lead_in_s` before its start where the window has them."""
     window = ActionWindow.from_clip(clip_in, clip["narration"] or "", clip["bounds"] == "segment")
     window = replace(window, t_narration=clip.get("t_narration"), neighbours=neighbours)
     bounds = action.refine(window)
@@ -166,7 +184,7 @@ def _refine_bounds(action, clip_in: ClipInput, clip: dict,
                                  f"{bounds.detail}")
     if clip["bounds"] == "segment":
         return clip_in, clip
-    return trim_clip(clip_in, bounds), {**clip, "t_start": bounds.t_start, "t_end": bounds.t_end, "bounds": "refined"}
+    return trim_clip(clip_in, bounds, lead_in_s), {**clip, "t_start": bounds.t_start, "t_end": bounds.t_end, "bounds": "refined"}
 
 
 def _backend_chooser(extract_config: ExtractConfig):
