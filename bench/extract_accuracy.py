@@ -63,7 +63,7 @@ CONFIGS = {
     # the same with the sidecars' hand labels, as every mask-free row was measured until session 23
     "motion-hands": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                   hand_labels=HandLabelParams(enabled=True)),
-    # mask-free without the lead-in frames (the default before session 24): the arm that holds the object is in its region
+    # mask-free without the lead-in frames (the default before session 24): the arm holding the object is in its region
     "motion-no-lead-in": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                        lead_in=LeadInParams(enabled=False)),
     # the original's rule with a start mask alone: drop a clip when a frame keeps under half of the start points

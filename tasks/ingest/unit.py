@@ -184,7 +184,8 @@ def _refine_bounds(action, clip_in: ClipInput, clip: dict, neighbours: tuple[flo
                                  f"{bounds.detail}")
     if clip["bounds"] == "segment":
         return clip_in, clip
-    return trim_clip(clip_in, bounds, lead_in_s), {**clip, "t_start": bounds.t_start, "t_end": bounds.t_end, "bounds": "refined"}
+    refined = {**clip, "t_start": bounds.t_start, "t_end": bounds.t_end, "bounds": "refined"}
+    return trim_clip(clip_in, bounds, lead_in_s), refined
 
 
 def _backend_chooser(extract_config: ExtractConfig):
