@@ -177,6 +177,44 @@ def test_extraction_refuses_a_side_car_frame_that_links_out(small_corpus, tmp_pa
             shared.clip_input(windows, clip, None)
 
 
+def test_a_lead_in_frame_the_video_lacks_is_left_out_and_a_missing_lead_in_depth_is_named(small_corpus, tmp_path):
+    """The frames before a clip are evidence beside it: a recording that dropped the one half a second before leaves
+    the lead-in without it and the clip as it was; its depth sidecar missing is bad input like any other, named."""
+    from tasks.camera.pinhole import Intrinsics
+    from tasks.ingest.unit import VideoClips
+    from tasks.video.decode import VideoWindows
+
+    root = _copy_corpus(small_corpus, tmp_path, "ego4d")
+    found = list_candidates("ego4d", root)
+    video = next(v for v in found.videos.values() if v.depth_dir is not None)
+    clip = next(c for c in found.clips if c["video_id"] == video.video_id and c["t_start"] >= 0.5)
+    dropped_k = round((clip["t_start"] - 0.5) * video.fps)
+
+    class DroppedFrame:  # the recording lost frame `dropped_k`
+        def __init__(self, inner):
+            self.inner = inner
+
+        def window(self, t_start, t_end, stride=1, record=None):
+            if t_start * video.fps <= dropped_k <= t_end * video.fps and t_end < clip["t_start"]:
+                raise InputError(video.path, record, None, f"no frames in [{t_start:.3f}, {t_end:.3f}] s")
+            return self.inner.window(t_start, t_end, stride, record)
+
+    shared = VideoClips(video, 15.0, Intrinsics(100.0, 100.0, 80.0, 60.0), object_masks=False, hand_labels=False)
+    with VideoWindows(video.path, video.fps) as windows:
+        plain = shared.clip_input(windows, clip, None)
+        led = shared.clip_input(DroppedFrame(windows), clip, None, (0.5, 0.25))
+    assert np.array_equal(led.frames, plain.frames) and np.array_equal(led.depth, plain.depth)
+    kept_k = round((clip["t_start"] - 0.25) * video.fps)
+    assert np.allclose(led.lead_in.timestamps, [kept_k / video.fps, plain.timestamps[0]])
+
+    missing = video.depth_dir / f"{kept_k:06d}.png"
+    missing.unlink()
+    with VideoWindows(video.path, video.fps) as windows:
+        with pytest.raises(InputError, match="missing or unreadable side-car image") as error:
+            shared.clip_input(windows, clip, None, (0.5, 0.25))
+    assert error.value.file == str(missing) and error.value.record == f"clip {clip['annotation_uid']}"
+
+
 # ---------------------------------------------------------------- metadata that disagrees with the video
 
 def test_nymeria_fps_that_disagrees_with_the_stream_is_rejected_with_both_values(small_corpus, tmp_path):

@@ -94,7 +94,13 @@ class VideoClips:
         record = f"clip {clip['annotation_uid']}"
         fps = self.video.fps
         earlier = sorted({round((clip["t_start"] - lead) * fps) / fps for lead in lead_in_s if clip["t_start"] >= lead})
-        pre = [self._decoded(windows.window(t, t, 1, record), clip, camera_poses, record) for t in earlier]
+        pre = []
+        for t in earlier:
+            try:  # half a frame either side: a recording's capture times jitter around k / fps
+                frames, indices, times = windows.window(t - 0.5 / fps, t + 0.5 / fps, 1, record)
+            except InputError:
+                continue  # no frame there (a dropped frame): the lead-in goes without it; the window decides the clip
+            pre.append(self._decoded((frames[:1], indices[:1], times[:1]), clip, camera_poses, record))
         window = self._decoded(windows.window(clip["t_start"], clip["t_end"], self.stride, record), clip,
                                camera_poses, record)
         lead_in = None
