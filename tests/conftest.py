@@ -4,8 +4,21 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# as egolake/cli.py does for each egolake process, before Prefect reads its settings: a patient ephemeral-server
+# start (a loaded machine misses the default 20 s) and a database of this process's own, so that parallel workers
+# and the egolake processes they start never share one SQLite file
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "180")
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    # the workers share the cores: thread pools sized to every core oversubscribe them (torch's OpenMP threads,
+    # spinning on cores the other worker holds, ran one test 4x slower)
+    workers = int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
 
 import pytest  # noqa: E402
+
+from egolake.cli import use_private_prefect_db  # noqa: E402
+
+use_private_prefect_db()
 
 
 @pytest.fixture

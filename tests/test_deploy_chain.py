@@ -1,10 +1,13 @@
-"""The downstream chain of deploy/prefect.yaml on the real stack (tests/deploy_helpers.py: `prefect server start`,
-deploy/deploy.sh, a process worker): one ingest/nightly run of a copy of the small corpus, and the automations alone
-run export -> merge/ego -> pretrain/ego -> posttrain/ego -> evaluate/ego, each a Completed flow run with its rows in
-the lake; a second ingest of the unchanged corpus runs export, whose check emits egolake.mixture.current, and nothing
-else. The chain's settings are the compare deployment's, set here to the tiny preset with a few steps and one
-rollout (an operator edits them the same way, in the UI or the API). Last, on the lake the chain left, the check
-of deploy/chain.py names the first step whose result is missing when the settings or the export differ."""
+"""deploy/ end to end on the real stack (tests/deploy_helpers.py: `prefect server start` on loopback through
+deploy/server.sh, the process work pool and every deployment of deploy/prefect.yaml through deploy/deploy.sh, a
+process worker through deploy/worker.sh). One ingest/nightly run of a copy of the small corpus must complete and fill
+the lake, and the automations alone then run the downstream chain export -> merge/ego -> pretrain/ego ->
+posttrain/ego -> evaluate/ego, each a Completed flow run with its rows in the lake; a second ingest of the unchanged
+corpus runs export, whose check emits egolake.mixture.current, and nothing else. The chain's settings are the compare
+deployment's, set here to the tiny preset with a few steps and one rollout (an operator edits them the same way, in
+the UI or the API). Last, on the lake the chain left, the check of deploy/chain.py names the first step whose result
+is missing when the settings or the export differ. (One stack for both: starting one and deploying costs about a
+minute.)"""
 import asyncio
 import importlib.util
 import json
@@ -19,6 +22,7 @@ from pydantic import TypeAdapter
 
 from deploy_helpers import REPO, copy_sources, log_tail, prefect_stack, stack_env, wait_final
 from egolake.lake import Lake
+from tasks.adapters import list_candidates
 from tasks.compare.stage import Settings, pretrain_inputs, run_folder
 from tasks.merge.stage import resolve_mixture
 
@@ -69,15 +73,24 @@ async def _wait(client, what, timeout: float, logs, done):
         await asyncio.sleep(2)
 
 
-async def _chain(api: str, sources: dict, logs) -> tuple[dict, dict, list]:
+async def _deployed(client) -> tuple:
+    """The work pool, the ingest/nightly deployment and every deployment's 'flow/deployment' name."""
+    names = sorted([(await client.read_flow(d.flow_id)).name + "/" + d.name for d in await client.read_deployments()])
+    return await client.read_work_pool("egolake"), await client.read_deployment_by_name("ingest/nightly"), names
+
+
+async def _chain(api: str, sources: dict, logs) -> tuple[tuple, dict, dict, list]:
     from prefect.client.orchestration import PrefectClient
     from prefect.deployments import run_deployment
 
+    # the deployment's defaults carry lake and sources from the templates; these override sources and speed
     parameters = {"sources": sources, "num_shards": 2, "extract": SLAM}
     async with PrefectClient(api=api) as client:
-        nightly = await client.read_deployment_by_name("ingest/nightly")
+        deployed = await _deployed(client)
+        nightly = deployed[1]
         first = await run_deployment(nightly.id, parameters=parameters, timeout=0, client=client)
-        assert (await wait_final(client, first.id, 300, logs)).state.is_completed(), log_tail(logs)
+        first = await wait_final(client, first.id, 300, logs)
+        assert first.state.is_completed(), f"{first.state.name}: {first.state.message}\n{log_tail(logs)}"
 
         async def evaluated(runs):  # evaluate/ego's hook then finds every result and says so
             final = [r for r in runs.get("evaluate/ego", []) if r.state.is_final()]
@@ -92,17 +105,30 @@ async def _chain(api: str, sources: dict, logs) -> tuple[dict, dict, list]:
             return len(exports) == 2 and len(await _events(client, "egolake.mixture.current")) == 2
         after_second = await _wait(client, "second export's check", 240, logs, checked)
         stale = await _events(client, "egolake.mixture.stale")
-        return after_first, after_second, stale
+        return deployed, after_first, after_second, stale
 
 
-def test_nightly_ingest_triggers_the_chain_once(small_corpus, tmp_path):
+def test_deployed_nightly_ingest_fills_the_lake_and_triggers_the_chain_once(small_corpus, tmp_path):
     if shutil.which("bash") is None:
         pytest.skip("bash is needed for the deploy/ scripts")
     sources = copy_sources(small_corpus, tmp_path)
+    env = stack_env(tmp_path, EGOLAKE_EXTRACT_LIMIT="2")
     started = time.time()
-    with prefect_stack(tmp_path, stack_env(tmp_path), before_worker=_tiny_settings) as (api, logs):
-        first, second, stale = asyncio.run(_chain(api, sources, logs))
+    with prefect_stack(tmp_path, env, before_worker=_tiny_settings) as (api, logs):
+        (pool, nightly, names), first, second, stale = asyncio.run(_chain(api, sources, logs))
     elapsed = time.time() - started
+
+    # what deploy.sh made of deploy/prefect.yaml
+    assert pool.type == "process"
+    assert names == ["compare/compare", "curate/curate", "evaluate/ego", "export/export", "ingest/nightly",
+                     "merge/ego", "posttrain/ego", "pretrain/ego", "rerun-failed/rerun-failed"]
+    [schedule] = nightly.schedules
+    assert schedule.active
+    assert schedule.schedule.cron == "0 2 * * *" and schedule.schedule.timezone == env["EGOLAKE_TIMEZONE"]
+    assert nightly.parameters["lake"] == str(tmp_path / "lake")
+    assert nightly.parameters["sources"]["hdepic"] == str(tmp_path / "corpus" / "hdepic")
+    assert nightly.pull_steps == [{"prefect.deployments.steps.set_working_directory": {"directory": str(REPO)}}]
+    assert nightly.global_concurrency_limit.limit == 1
 
     # the first ingest: one Completed run of each chain deployment, in the chain's order
     for name in ["ingest/nightly", *CHAIN]:
@@ -123,7 +149,13 @@ def test_nightly_ingest_triggers_the_chain_once(small_corpus, tmp_path):
     for name in CHAIN[1:]:
         assert len(second[name]) == 1, f"{name} ran again on an unchanged corpus"
 
+    # the ingests filled the lake once: every candidate clip extracted, no row twice, every attempt succeeded
     lake = Lake(tmp_path / "lake")
+    clips = lake.read_table("clips").column("clip_id").to_pylist()
+    trajectories = lake.read_table("trajectories").column("clip_id").to_pylist()
+    candidates = sum(len(list_candidates(name, root).clips) for name, root in sources.items())
+    assert len(clips) == len(set(clips)) == len(trajectories) == len(set(trajectories)) == candidates
+    assert {m["status"] for m in lake.manifests()} == {"succeeded"}
     runs = lake.runs().to_pylist()
     assert sorted(r["flow"] for r in runs) == sorted(["ingest", "ingest", "merge", "pretrain", "posttrain",
                                                        "evaluate"])
@@ -131,6 +163,8 @@ def test_nightly_ingest_triggers_the_chain_once(small_corpus, tmp_path):
     by_flow = {r["flow"]: r for r in runs}
     for name in CHAIN[1:]:  # the ledger's run is the deployment's flow run
         assert by_flow[name.split("/")[0]]["flow_run_id"] == str(first[name][0].id)
+    assert sorted(r["flow_run_id"] for r in runs if r["flow"] == "ingest") == \
+        sorted(str(r.id) for r in second["ingest/nightly"])
 
     exported = [json.loads((p / "meta" / "egolake_export.json").read_text())
                 for p in (tmp_path / "export").iterdir() if not p.name.startswith(".")]
