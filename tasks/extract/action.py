@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from tasks.errors import BackendError, EndpointError, ExtractionError, VLMResponseError
-from tasks.extract.clip import ClipInput
+from tasks.extract.clip import ClipInput, per_frame, stacked
 
 
 @dataclass
@@ -82,7 +82,7 @@ def trim_clip(clip: ClipInput, bounds: Bounds, lead_in_s: tuple[float, ...] = ()
     if len(keep) < 2:
         raise ExtractionError(f"clip {clip.clip_id}: refined window [{bounds.t_start:.3f}, {bounds.t_end:.3f}] s "
                               f"holds {len(keep)} frame(s), fewer than 2")
-    trimmed = dataclasses.replace(clip, **_sliced(clip, slice(keep[0], keep[-1] + 1)), lead_in=None)
+    trimmed = dataclasses.replace(clip, **per_frame(clip, slice(keep[0], keep[-1] + 1)), lead_in=None)
     earlier = [(float(clip.timestamps[k]), clip, k) for k in range(keep[0])]
     if clip.lead_in is not None:
         earlier += [(float(t), clip.lead_in, k) for k, t in enumerate(clip.lead_in.timestamps[:-1])]
@@ -90,16 +90,8 @@ def trim_clip(clip: ClipInput, bounds: Bounds, lead_in_s: tuple[float, ...] = ()
         return trimmed
     start = float(clip.timestamps[keep[0]])
     nearest = {min(range(len(earlier)), key=lambda i: abs(earlier[i][0] - (start - lead))) for lead in lead_in_s}
-    parts = [_sliced(earlier[i][1], [earlier[i][2]]) for i in sorted(nearest, key=lambda i: earlier[i][0])]
-    parts.append(_sliced(clip, [keep[0]]))
-    return dataclasses.replace(trimmed, lead_in=dataclasses.replace(
-        clip, **{name: np.concatenate([part[name] for part in parts]) for name in parts[-1]}, lead_in=None))
-
-
-def _sliced(clip: ClipInput, part) -> dict[str, np.ndarray]:
-    """Every per-frame array of `clip` (frames, depth, masks, poses, ...) at `part` (a slice or indices)."""
-    return {f.name: getattr(clip, f.name)[part] for f in dataclasses.fields(clip)
-            if isinstance(getattr(clip, f.name), np.ndarray) and len(getattr(clip, f.name)) == clip.num_frames}
+    parts = [per_frame(earlier[i][1], [earlier[i][2]]) for i in sorted(nearest, key=lambda i: earlier[i][0])]
+    return dataclasses.replace(trimmed, lead_in=stacked(clip, parts + [per_frame(clip, [keep[0]])]))
 
 
 # ---------------------------------------------------------------------------------------------------- narration

@@ -1,6 +1,7 @@
 """The per-clip input of extraction: decoded frames of the action window and what the dataset ships beside them."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,3 +60,16 @@ class ClipInput:
     def image_size(self) -> tuple[int, int]:
         """(height, width)."""
         return self.frames.shape[1], self.frames.shape[2]
+
+
+def per_frame(clip: ClipInput, part) -> dict[str, np.ndarray]:
+    """Every per-frame array of `clip` (frames, depth, masks, poses, ...) at `part` (a slice or indices)."""
+    return {f.name: getattr(clip, f.name)[part] for f in dataclasses.fields(clip)
+            if isinstance(getattr(clip, f.name), np.ndarray) and len(getattr(clip, f.name)) == clip.num_frames}
+
+
+def stacked(clip: ClipInput, parts: list[dict[str, np.ndarray]]) -> ClipInput:
+    """`clip` with the frames of `parts` (as `per_frame` gives them, in time order) one after another, every
+    per-frame array alike, and no lead-in of its own: how a lead-in is put together."""
+    return dataclasses.replace(clip, **{name: np.concatenate([part[name] for part in parts]) for name in parts[-1]},
+                               lead_in=None)

@@ -27,7 +27,7 @@ from tasks.camera.undistort import Undistorter
 from tasks.errors import ExtractionError, InvalidActionError
 from tasks.extract.action import ActionWindow, build_action, trim_clip
 from tasks.extract.backends import Backends, ExtractConfig, build_backends
-from tasks.extract.clip import ClipInput
+from tasks.extract.clip import ClipInput, per_frame, stacked
 from tasks.extract.pipeline import extract, failed_row
 from tasks.ingest.plan import EXTRACT_STAGE, Unit, part_key
 from tasks.video.decode import VideoWindows, open_video
@@ -101,13 +101,9 @@ class VideoClips:
             except InputError:
                 continue  # no frame there (a dropped frame): the lead-in goes without it; the window decides the clip
             pre.append(self._decoded((frames[:1], indices[:1], times[:1]), clip, camera_poses, record))
-        window = self._decoded(windows.window(clip["t_start"], clip["t_end"], self.stride, record), clip,
-                               camera_poses, record)
-        lead_in = None
-        if pre:
-            lead_in = ClipInput(**{**window, **{name: np.concatenate([part[name] for part in pre] + [value[:1]])
-                                                for name, value in window.items() if isinstance(value, np.ndarray)}})
-        return ClipInput(**window, lead_in=lead_in)
+        window = ClipInput(**self._decoded(windows.window(clip["t_start"], clip["t_end"], self.stride, record), clip,
+                                           camera_poses, record))
+        return replace(window, lead_in=stacked(window, pre + [per_frame(window, [0])])) if pre else window
 
     def _decoded(self, decoded: tuple[np.ndarray, np.ndarray, np.ndarray], clip: dict, camera_poses,
                  record: str) -> dict:
