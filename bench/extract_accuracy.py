@@ -46,6 +46,7 @@ from tasks.extract.action import NarrationBoundsParams  # noqa: E402
 from tasks.extract.backends import ExtractConfig, HandLabelParams, LeadInParams, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
 from tasks.extract.photometric import PhotometricParams  # noqa: E402
+from tasks.extract.pipeline import surface_centroid  # noqa: E402
 from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams  # noqa: E402
 from tasks.extract.track import KLTParams  # noqa: E402
 from tasks.ingest import unit as ingest_unit  # noqa: E402
@@ -111,17 +112,33 @@ CONFIGS = {
 
 
 class Recorder:
-    """Wraps the ingest stage's `extract` to keep each clip's camera motion and stage timings."""
+    """Wraps the ingest stage's `extract` to keep each clip's camera motion and stage timings, and where its start
+    region's material point is (failed clips too): (start time, the point in that frame's camera, None without
+    depth on the region)."""
 
     def __init__(self):
         self.camera: dict[str, np.ndarray] = {}
         self.timings: dict[str, dict[str, float]] = {}
         self.frames: dict[str, int] = {}
+        self.start_points: dict[str, tuple[float, np.ndarray | None]] = {}
         self._real = ingest_unit.extract
 
     def __enter__(self):
         def recording(clip, backends):
-            extraction = self._real(clip, backends)
+            segmenter = backends.segmenter
+            segment = segmenter.segment
+
+            def recorded(start_clip, depth):
+                mask = np.asarray(segment(start_clip, depth), dtype=bool)
+                self.start_points[clip.clip_id] = (float(start_clip.timestamps[0]),
+                                                   surface_centroid(mask, depth[0], start_clip))
+                return mask
+
+            segmenter.segment = recorded
+            try:
+                extraction = self._real(clip, backends)
+            finally:
+                del segmenter.segment
             self.camera[clip.clip_id] = extraction.start_from_camera
             self.timings[clip.clip_id] = extraction.timings
             self.frames[clip.clip_id] = clip.num_frames
@@ -264,8 +281,32 @@ def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict
             v = truth.videos.get(clip["video_id"])
             if v is not None and k.get("fx"):
                 out["focal"].append((clip["video_id"], k["fx"], v["fx"]))
+    for clip_id, (t0, point) in recorder.start_points.items():
+        if truth.is_clean(clip_id):
+            true_point = truth.start_point(clip_id, t0)
+            if true_point is not None:
+                out["start_offset_m"].append(np.inf if point is None else float(np.linalg.norm(point - true_point)))
     out["errors"] = dict(errors)
     return out
+
+
+START_NEAR_M = 0.03  # a start region whose material point is this near the object's is on it
+
+
+def start_line(name: str, result: dict) -> str:
+    """How far the start regions' material points lie from the object's (every clean clip segmented, failed ones
+    too): a region on the background or the arm is decimetres off."""
+    offsets = np.array(result["start_offset_m"])
+    if not len(offsets):
+        return f"| {name:<9} | 0 | - | - |"
+    finite = offsets[np.isfinite(offsets)]
+    median = f"{1000 * np.median(finite):.1f}" if len(finite) else "-"
+    return (f"| {name:<9} | {len(offsets):3d} | {int((offsets <= START_NEAR_M).sum()):3d} "
+            f"({100 * np.mean(offsets <= START_NEAR_M):3.0f}%) | {median} |")
+
+
+START_HEADER = (f"| dataset   | segmented | within {100 * START_NEAR_M:.0f} cm | offset median mm |\n"
+                "|---|---|---|---|")
 
 
 def _stats(values: list[np.ndarray], scale: float) -> tuple[float, float]:
@@ -414,6 +455,10 @@ def main(argv=None) -> int:
             for dataset in names:
                 print(window_line(dataset, results[dataset]["windows"]))
             print(window_line("overall", overall["windows"]))
+            print(f"  start regions (their material point vs the object's, at the start frame):\n{START_HEADER}")
+            for dataset in names:
+                print(start_line(dataset, results[dataset]))
+            print(start_line("overall", overall))
             for dataset in names:
                 if results[dataset]["errors"]:
                     print(f"  {dataset} failures: {results[dataset]['errors']}")

@@ -7,7 +7,9 @@ from tasks.camera.pinhole import Intrinsics
 from tasks.errors import EmptyMaskError, TooFewTrackedPointsError
 from tasks.extract import ExtractConfig, build_backends, extract
 from tasks.extract.backends import PipelineParams
-from tasks.extract.segment import MotionEvidence, MotionSegmenter, MotionSegmenterParams, independent_motion
+from tasks.extract.segment import (MotionEvidence, MotionSegmenter, MotionSegmenterParams, independent_motion,
+                                   view_edge)
+from tasks.extract.surface import SurfaceBridgeParams
 from tasks.geometry import rotation_angle_deg
 from toy_scene import make_clip, smooth_texture
 
@@ -65,7 +67,7 @@ def _stub_clip(hand):
 
     height, width = 120, 160
     hands = None if hand is None else np.stack([hand, hand])
-    return ClipInput(clip_id="stub", object_name="cup", frames=np.zeros((2, height, width, 3), np.uint8),
+    return ClipInput(clip_id="stub", object_name="cup", frames=np.full((2, height, width, 3), 128, np.uint8),
                      timestamps=np.array([0.0, 0.1]), intrinsics=Intrinsics(100.0, 100.0, 79.5, 59.5),
                      hand_masks=hands)
 
@@ -101,6 +103,45 @@ def test_motion_segmenter_prefers_the_component_the_hand_holds():
     depth[:, 30:110, 0:30] = depth[:, 50:70, 70:90] = 0.6
     mask = segmenter.segment(_stub_clip(None), depth)
     assert mask[60, 80] and not mask[60, 10] and not mask[20, 120]
+
+
+def test_what_reaches_in_from_beyond_the_view_is_not_the_object():
+    """An undistorted fisheye view (black outside its circle): the arm reaches in from the circle's edge, nearer
+    than the table, moving, and leaves a footprint where it was; the object, 12x12 px at the centre, moves and
+    leaves none. The arm and its footprint lose (the footprint is joined to the edge by the arm's own motion), and
+    so small an object still counts."""
+    height, width = 240, 320
+    v, u = np.mgrid[0:height, 0:width]
+    in_view = np.hypot(u - 159.5, v - 119.5) < 110
+    frames = np.where(in_view[None, ..., None], 128, 0).astype(np.uint8).repeat(2, axis=0).repeat(3, axis=3)
+    moving, vacated = np.zeros((height, width), bool), np.zeros((height, width), bool)
+    moving[170:240, 150:176] = True  # the arm, out to the circle's edge
+    moving &= in_view
+    vacated[175:215, 150:176] = True  # where the arm was
+    moving[114:126, 154:166] = True  # the object
+    depth = np.full((2, height, width), 0.8, np.float32)
+    depth[:, 170:240, 150:176] = 0.6
+    depth[:, 114:126, 154:166] = 0.78
+    depth[:, ~in_view] = 0.0
+    clip = dataclasses.replace(_stub_clip(None), frames=frames, intrinsics=Intrinsics(200.0, 200.0, 159.5, 119.5))
+    segmenter = MotionSegmenter(MotionSegmenterParams(complete_object=False))
+    segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, vacated, np.zeros_like(moving))
+    mask = segmenter.segment(clip, depth)
+    assert mask[120, 160] and not mask[170:].any()
+    assert 100 <= mask.sum() <= 144
+
+
+def test_the_compared_frames_keep_their_flow_while_the_head_turns():
+    """The head turns 20 degrees over the window, so the image slides by a third of its width: frame k is seen
+    from the start camera's view first (the homography of the image's motion), and every compared frame keeps
+    reliable flow on most of the start frame's pixels; the object is found."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=0, head_turn_deg=20.0)
+    clip = toy.clip
+    evidence = MotionSegmenter().evidence(clip, clip.depth)
+    known = (np.isfinite(clip.depth[0]) & (clip.depth[0] > 0)).sum()
+    assert [k for k, _ in evidence.pairs] == [5, 10, 14, 19]
+    assert all(pair.reliable.sum() >= 0.4 * known for _, pair in evidence.pairs)
+    assert _iou(MotionSegmenter().segment(clip, clip.depth), clip.masks[0]) > 0.85
 
 
 def test_a_lifted_object_leaves_a_vacated_footprint():
@@ -166,6 +207,43 @@ def test_start_mask_segmenters_bridge_a_full_occlusion_with_predicted_masks():
         extract(toy.clip, build_backends(original))
 
 
+class _BlindTracker:
+    """A tracker that loses every point on the given frames of the clip (a blur, a glare): where nothing links a
+    frame to the last fitted one, only the object's surface can."""
+
+    name = "blind"
+
+    def __init__(self, tracker, clip, blind_frames: range):
+        self.tracker, self.blind = tracker, [clip.frames[k] for k in blind_frames]
+
+    def track(self, frames, uv):
+        tracks = self.tracker.track(frames, uv)
+        for k, frame in enumerate(frames):
+            if any(frame is blind or np.array_equal(frame, blind) for blind in self.blind):
+                tracks.visible[k] = False
+        return tracks
+
+
+def test_the_mask_free_chain_bridges_untracked_frames_by_the_object_surface():
+    """Tracking is lost on 8 frames in a row, longer than `max_gap_frames`, while the box moves on in plain sight:
+    the motion segmenter's predicted masks are bridged by the surface the object shows where it would be (held
+    still or moving on as it did): the trajectory stays within 2 cm there, and within millimetres elsewhere;
+    without that bridge the clip fails."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=0)
+    config = ExtractConfig(segmenter="motion", camera_motion="slam")
+    backends = build_backends(config)
+    blind = dataclasses.replace(backends, tracker=_BlindTracker(backends.tracker, toy.clip, range(6, 14)))
+    extraction = extract(toy.clip, blind)
+    position = np.linalg.norm(extraction.positions - toy.start_positions, axis=1)
+    rotation = [rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, toy.start_rotations)]
+    assert np.median(position) <= 0.003 and position.max() <= 0.02 and np.max(rotation) <= 5.0, \
+        (np.round(position * 1000, 1), np.round(rotation, 1))
+    no_bridge = build_backends(dataclasses.replace(config, surface_bridge=SurfaceBridgeParams(enabled=False)))
+    with pytest.raises(TooFewTrackedPointsError, match="frames 6-"):
+        extract(toy.clip, dataclasses.replace(no_bridge, tracker=_BlindTracker(no_bridge.tracker, toy.clip,
+                                                                               range(6, 14))))
+
+
 def test_pairs_without_reliable_flow_give_no_evidence():
     """Frames that share nothing with the start frame (here noise: a whip pan, a washed-out view) leave too little
     flow passing the forward-backward check to fit the camera; such pairs are skipped, not read as motion."""
@@ -218,11 +296,12 @@ def test_static_components_lose_the_choice():
     moving[20:60, 20:60] = static[20:60, 20:60] = True  # 1600 px halo
     moving[70:85, 20:35] = True  # 225 px object
     segmenter = MotionSegmenter()
+    edge = view_edge(np.full((1, height, width, 3), 128, np.uint8))
     mask = segmenter.chosen(MotionEvidence(moving, moving, np.zeros_like(moving), static), hand,
-                            np.full((height, width), 0.6, np.float32))
+                            np.full((height, width), 0.6, np.float32), edge)
     assert mask[77, 27] and not mask[40, 40]
     mask = segmenter.chosen(MotionEvidence(moving, moving, np.zeros_like(moving), np.zeros_like(moving)), hand,
-                            np.full((height, width), 0.6, np.float32))
+                            np.full((height, width), 0.6, np.float32), edge)
     assert mask[40, 40] and not mask[77, 27]  # without the static evidence the halo wins by size
 
 

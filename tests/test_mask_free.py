@@ -96,5 +96,7 @@ def test_without_the_mask_sidecars_the_motion_segmenter_gives_the_same_rows(smal
     shutil.rmtree(root / mask_dir)
     no_dir, without = extracted()
     assert mask_dir is not None and no_dir is None
-    assert with_sidecars and any(r["status"] == "ok" for r in with_sidecars), [r["error"] for r in with_sidecars]
+    # every clip got through segmentation into the tracked fit (a row that failed before would compare nothing)
+    assert with_sidecars and all(r["status"] == "ok" or r["error"].startswith("TooFewTrackedPointsError")
+                                 for r in with_sidecars), [r["error"] for r in with_sidecars]
     assert without == with_sidecars

@@ -152,7 +152,7 @@ def _ease(fraction: np.ndarray) -> np.ndarray:
 def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: float = 20.0, camera_motion: bool = True,
               object_translation=(0.10, 0.04, 0.08), object_rotation_deg: float = 35.0, seed: int = 0,
               clip_id: str = "toy-clip", occluded_frames: tuple[int, int] | None = None,
-              held_by_hand: bool = False, reaching_arm: bool = False) -> ToyClip:
+              held_by_hand: bool = False, reaching_arm: bool = False, head_turn_deg: float = 0.0) -> ToyClip:
     """A clip of a box picked up, carried and turned while the camera sways like a head; frame 0 is the start.
 
     `occluded_frames` (first, last): over those frames a textured plate (the "hand", marked in `hand_masks`) slides
@@ -162,7 +162,9 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     20-frame clip, none mid-clip.
     `reaching_arm`: a textured bar (the wearer's forearm, marked in no mask) grips the box from the side and moves
     rigidly with it over the whole clip; the clip's `lead_in` pairs its start frame with one from half a second
-    before, when the box rested where it starts and the arm was still 15 cm nearer the wearer."""
+    before, when the box rested where it starts and the arm was still 15 cm nearer the wearer.
+    `head_turn_deg`: the gaze also swings sideways by this much over the clip, as a head turning to look at
+    something else (the image slides by a good part of its width)."""
     rng = np.random.default_rng(seed)
     height, width = size
     focal = 0.9 * width
@@ -185,6 +187,10 @@ def make_clip(num_frames: int = 30, size: tuple[int, int] = (240, 320), fps: flo
     gaze = camera_motion * np.stack([0.05 * np.sin(1.7 * phase), 0.04 * np.sin(2.3 * phase + 0.5),
                                      np.zeros(num_frames)], axis=1)
     eye, target = np.array([0.05, -0.45, 0.40]), np.array([0.0, 0.02, 0.03])
+    turn = np.radians(head_turn_deg) * phase
+    sideways = np.stack([np.cos(turn), np.zeros(num_frames), np.zeros(num_frames)], axis=1)
+    ahead = np.linalg.norm(target - eye)
+    gaze = gaze + ahead * np.tan(turn)[:, None] * sideways
     world_from_camera = np.stack([look_at(eye + sway[i], target + gaze[i]) for i in range(num_frames)])
 
     occluder = Box(np.array([0.06, 0.06, 0.005]), smooth_texture(rng))

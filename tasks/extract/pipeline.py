@@ -488,9 +488,10 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     leaving frame t's mask (by `mask_slack_px`) counts as lost, since it went onto the hand that covers the object.
     When no fit is possible (the hand hides the object, every track is lost), each following frame is bridged
     directly to the last fitted frame: points sampled on that frame's mask, tracked over the two frames; failing
-    that (oracle masks), by the object's visible surface registered onto the start frame's or the last fitted
-    frame's (`surface_bridge`). The frames still without a fit are interpolated (position linear, rotation slerp) and
-    a trailing gap holds the last pose. A gap longer than `max_gap_frames` is fitted again with one more fallback:
+    that, by the object's visible surface registered onto the start frame's or the last fitted frame's
+    (`surface_bridge`; with predicted masks, frame t's is predicted where the object would be held still). The
+    frames still without a fit are interpolated (position linear, rotation slerp) and a trailing gap holds the last
+    pose. A gap longer than `max_gap_frames` is fitted again with one more fallback:
     where the hand hides most of the object, the hand that carries it; the clip fails only when that gap stays too
     long. The material point convention is unchanged: position(t) is the start surface centroid moved by M(t)."""
     p, tracker, num_frames = backends.config.pipeline, backends.tracker, clip.num_frames
@@ -505,8 +506,19 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     tracked = np.zeros(num_frames, dtype=int)
     tracked[0] = len(object_uv)
     surface_bridge = backends.config.surface_bridge
-    # each frame's object surface is built once: the start frame's is the source of every bridged frame
-    surface_at = functools.cache(lambda k: object_surface(clip, depth, k, masks[k], start_from_camera, surface_bridge))
+    # each frame's object surface is built once per mask (a predicted mask changes as the fit goes): the start
+    # frame's is the source of every bridged frame
+    surfaces: dict[int, Surface] = {}
+
+    def surface_at(k: int) -> Surface:
+        if k not in surfaces:
+            surfaces[k] = object_surface(clip, depth, k, masks[k], start_from_camera, surface_bridge)
+        return surfaces[k]
+
+    def predict(k: int, fit: np.ndarray) -> None:
+        """Frame k's predicted mask from the object motion `fit`."""
+        masks.set(k, fit)
+        surfaces.pop(k, None)
     # Where the hand hides most of the object it holds, the object moves with the hand: frame t's hand registered
     # onto the hand of the last frame the object's own points fitted (the hand was not there at the start), or of
     # the last fitted frame
@@ -533,7 +545,9 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         if result is None:
             # kept 0: the chain re-seeds on a bridged frame
             result, base, kept = _bridge(frames, tracker, masks, last_good, t, p, timings), last_good, 0
-        if result is None and surface_bridge.enabled and not predicted:
+        if result is None and surface_bridge.enabled:
+            if predicted:  # frame t's object pixels where the object would be, held still since its last fit
+                predict(t, motion[last_good])
             result = _surface_bridge(surface_at, (0, last_good), motion, fitted, start_centroid, last_good, t,
                                      surface_bridge)
             if result is None and carrying and _hidden_by_hand(frames, surface_at(0), motion, fitted,
@@ -560,13 +574,13 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         motion[t] = rigid(result.rotation, result.translation) @ motion[base]
         if refiner is not None:
             if predicted:  # frame t's object pixels as the tracked fit predicts them
-                masks.set(t, motion[t])
+                predict(t, motion[t])
             # the fit's points where they were at the start frame: the seed frame's, moved back by the object
             tracked_start = transform_points(np.linalg.inv(motion[base]), result.seed_inliers)
             motion[t] = refiner.refine(t, masks[t], motion[t], tracked_start, result.current_inliers)
         if photometric is not None:
             if predicted:
-                masks.set(t, motion[t])
+                predict(t, motion[t])
             motion[t] = photometric.refine(t, masks[t], motion[t])
         tracked[t] = int(result.inliers.sum())
         fitted[t] = True
@@ -574,7 +588,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         if tracked[t]:
             anchor, carrying = t, False
         if predicted:
-            masks.set(t, motion[t])
+            predict(t, motion[t])
         if kept < max(p.min_object_points, p.reseed_fraction * seeded_count) and t < num_frames - 1:
             uv = object_points(masks[t], depth[t], p)
             if len(uv) >= p.min_object_points:

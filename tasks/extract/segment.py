@@ -35,12 +35,13 @@ class MotionSegmenterParams:
     rigid_inlier_m: float = 0.015  # RANSAC inlier distance of the camera-induced (background) 3D motion
     fit_stride_px: int = 4  # pixels sampled for the rigid fit
     opening_px: int = 2  # removes speckle before picking a component
-    min_area_fraction: float = 0.002  # components smaller than this share of the image are noise
+    depth_step_m: float = 0.03  # a component's pixels this near (opening_px) a bigger depth step do not count
+    min_component_px: int = 30  # smaller components are noise (objects 20-60 px across are hundreds of pixels)
+    max_reach_m: float = 1.5  # moving pixels farther from the eyes are the room: no hand reaches them
     exclude_hands: bool = True  # the clip's hand pixels are never the object (no margin)
     hand_contact_px: int = 3  # a moving component this close to the hand is preferred (0: no preference)
-    min_hand_component_px: int = 30  # the least size of a hand-adjacent component
     hand_depth_scale_m: float = 0.15  # a hand-adjacent component d m behind the hand: area / (1 + (d / this)^2)
-    border_discount: float = 0.1  # centre rule: a component touching the image border scores this times (1: off)
+    border_discount: float = 0.1  # a component touching the edge of the view scores this times (1: off)
     depth_scale_m: float = 0.3  # centre rule: d m deeper than the nearest candidate: / (1 + (d / this)^2) (0: off)
     vacated_m: float = 0.004  # vacated: the predicted spot shows a surface this much farther ...
     vacated_fraction: float = 0.01  # ... or this share of the depth farther, whichever is more
@@ -115,22 +116,23 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
                        intrinsics: Intrinsics, params: MotionSegmenterParams) -> MotionEvidence:
     """Moving, reliable, vacated and static maps of the start frame for one frame pair.
 
-    Dense flow 0 -> k is checked forward-backward (occluded pixels fail). The camera-induced motion is the rigid
+    Dense flow 0 -> k (`checked_flow`, straight or through the image's homography) is checked forward-backward
+    (occluded pixels fail). The camera-induced motion is the rigid
     3D motion that explains most reliable flow: lift pixel p with its depth to X and its flow target with frame k's
     depth to X', RANSAC-fit X' = R X + t. A pixel moves independently when its flow target misses the projection of
     R X + t by more than `residual_px`; it is vacated when frame k's depth at that projection lies behind R X + t,
     static when frame k shows the same depth and grey level there."""
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    forward = dis.calc(gray0, gray_k, None)
-    backward = dis.calc(gray_k, gray0, None)
     height, width = gray0.shape
-    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
-    target_u, target_v = u + forward[..., 0], v + forward[..., 1]
-    backward_at_target = cv2.remap(backward, target_u, target_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                   borderValue=(np.nan, np.nan))
     known0 = np.isfinite(depth0) & (depth0 > 0)
-    with np.errstate(invalid="ignore"):
-        reliable = (np.linalg.norm(forward + backward_at_target, axis=2) < params.forward_backward_px) & known0
+    # frame k seen from the start camera's view: DIS's coarse-to-fine search reaches only so far, and a head turning
+    # in the window slides (and turns, and foreshortens) the image farther; where it barely moved, the warp's
+    # resampling only blurs: the flow the forward-backward check trusts more is kept
+    target, reliable = max((checked_flow(gray0, gray_k, h, params.forward_backward_px)
+                            for h in (np.eye(3), camera_homography(gray0, gray_k))),
+                           key=lambda flow: int((flow[1] & known0).sum()))
+    reliable &= known0
+    target_u, target_v = target[..., 0], target[..., 1]
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
 
     uv0 = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
     uv_k = np.stack([target_u.ravel(), target_v.ravel()], axis=1).astype(np.float64)
@@ -161,6 +163,55 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
                           static & known0, camera, np.stack([target_u, target_v], axis=2))
 
 
+def checked_flow(gray0: np.ndarray, gray_k: np.ndarray, homography: np.ndarray,
+                 forward_backward_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Dense flow 0 -> k through `homography` (start pixels -> frame k): frame k warped into the start view, DIS
+    flow to it forward and back. (H, W, 2) where each start pixel lands in frame k, and (H, W) bool where the
+    backward flow returns within `forward_backward_px` and the pixel lands inside frame k."""
+    height, width = gray0.shape
+    identity = np.allclose(homography, np.eye(3))
+    warped_k = gray_k if identity else cv2.warpPerspective(gray_k, homography, (width, height),
+                                                           flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    forward = dis.calc(gray0, warped_k, None)
+    backward = dis.calc(warped_k, gray0, None)
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    warped_u, warped_v = u + forward[..., 0], v + forward[..., 1]
+    backward_at_target = cv2.remap(backward, warped_u, warped_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=(np.nan, np.nan))
+    with np.errstate(invalid="ignore"):
+        reliable = np.linalg.norm(forward + backward_at_target, axis=2) < forward_backward_px
+    if identity:
+        return np.stack([warped_u, warped_v], axis=2), reliable
+    inside = cv2.warpPerspective(np.ones_like(gray_k), homography, (width, height),
+                                 flags=cv2.WARP_INVERSE_MAP | cv2.INTER_NEAREST)
+    reliable &= cv2.remap(cv2.erode(inside, np.ones((5, 5), np.uint8)), warped_u, warped_v, cv2.INTER_NEAREST,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    target = cv2.perspectiveTransform(np.stack([warped_u, warped_v], axis=2).reshape(-1, 1, 2).astype(np.float64),
+                                      homography)
+    return target.reshape(height, width, 2).astype(np.float32), reliable
+
+
+def camera_homography(gray0: np.ndarray, gray_k: np.ndarray, min_matches: int = 12) -> np.ndarray:
+    """(3, 3) start-frame pixels -> frame k: the homography of the most SIFT matches (Lowe's ratio test, RANSAC),
+    the image's motion under the camera's turn; the identity where too few features match."""
+    sift = cv2.SIFT_create(nfeatures=2000)
+    keys0, desc0 = sift.detectAndCompute(gray0, None)
+    keys_k, desc_k = sift.detectAndCompute(gray_k, None)
+    if desc0 is None or desc_k is None or len(keys0) < min_matches or len(keys_k) < min_matches:
+        return np.eye(3)
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc0, desc_k, k=2)
+    good = [m for m, n in (pair for pair in pairs if len(pair) == 2) if m.distance < 0.75 * n.distance]
+    if len(good) < min_matches:
+        return np.eye(3)
+    a = np.float64([keys0[m.queryIdx].pt for m in good])
+    b = np.float64([keys_k[m.trainIdx].pt for m in good])
+    homography, inliers = cv2.findHomography(a, b, cv2.RANSAC, 3.0)
+    if homography is None or inliers.sum() < min_matches:
+        return np.eye(3)
+    return homography
+
+
 def disk(radius_px: int) -> np.ndarray:
     """The round structuring element of a dilation, erosion or opening by `radius_px` pixels."""
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
@@ -186,7 +237,29 @@ def _cleaned(pixels: np.ndarray, hand: np.ndarray | None, radius_px: int, p: Mot
     return out
 
 
-def _hand_adjacent(labels: np.ndarray, stats: np.ndarray, hand: np.ndarray, depth0: np.ndarray,
+def view_edge(frames: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels at the edge of the view, the image border and those next to where no frame shows
+    anything (outside an undistorted fisheye's circle); what touches it reaches in from beyond the view (the arm)."""
+    outside = frames.max(axis=(0, 3)) == 0
+    edge = cv2.dilate(outside.astype(np.uint8), disk(1)) > 0
+    edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
+    return edge
+
+
+def distance_from_camera(depth0: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """(H, W) metres from the camera centre to each pixel's surface (NaN where the depth is unknown)."""
+    height, width = depth0.shape
+    v, u = np.mgrid[0:height, 0:width]
+    rays = backproject(np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64), np.ones(u.size), intrinsics)
+    return np.linalg.norm(rays, axis=1).reshape(height, width) * _known_depth(depth0)
+
+
+def _at_edge(labels: np.ndarray, count: int, edge: np.ndarray) -> np.ndarray:
+    """(count,) bool: which labels have a pixel on `edge`."""
+    return np.bincount(labels[edge], minlength=count) > 0
+
+
+def _hand_adjacent(labels: np.ndarray, stats: np.ndarray, at_edge: np.ndarray, hand: np.ndarray, depth0: np.ndarray,
                    p: MotionSegmenterParams) -> int:
     """The label of the best component touching the hand (grown by `hand_contact_px`), 0 if none."""
     near = cv2.dilate(hand.astype(np.uint8), disk(p.hand_contact_px)) > 0
@@ -195,9 +268,9 @@ def _hand_adjacent(labels: np.ndarray, stats: np.ndarray, hand: np.ndarray, dept
     best, best_score = 0, 0.0
     for label in np.unique(labels[near]):
         area = stats[label, cv2.CC_STAT_AREA]
-        if label == 0 or area < p.min_hand_component_px:
+        if label == 0 or area < p.min_component_px:
             continue
-        score = float(area)
+        score = float(area) * (p.border_discount if at_edge[label] else 1.0)  # the rest of a partly marked arm
         if p.hand_depth_scale_m > 0 and np.isfinite(hand_z):
             z = z0[labels == label]
             behind = max(0.0, float(np.nanmedian(z)) - hand_z) if np.isfinite(z).any() else np.inf
@@ -207,21 +280,22 @@ def _hand_adjacent(labels: np.ndarray, stats: np.ndarray, hand: np.ndarray, dept
     return best
 
 
-def _central(labels: np.ndarray, count: int, stats: np.ndarray, centroids: np.ndarray, depth0: np.ndarray,
-             p: MotionSegmenterParams) -> int:
+def _central(labels: np.ndarray, count: int, stats: np.ndarray, centroids: np.ndarray, at_edge: np.ndarray,
+             depth0: np.ndarray, p: MotionSegmenterParams) -> int:
     """The label of the best component by the centre rule (`border_discount`, `depth_scale_m`), 0 if none is big
     enough."""
     height, width = labels.shape
     centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
-    eligible = [label for label in range(1, count)
-                if stats[label, cv2.CC_STAT_AREA] >= p.min_area_fraction * height * width]
+    eligible = [label for label in range(1, count) if stats[label, cv2.CC_STAT_AREA] >= p.min_component_px]
     z0 = _known_depth(depth0)
     median_z = {}
     if p.depth_scale_m > 0:
         for label in eligible:
             z = z0[labels == label]
             median_z[label] = float(np.nanmedian(z)) if np.isfinite(z).any() else np.inf
-    nearest_z = min(median_z.values(), default=np.inf)
+    # the nearest of the candidates inside the view: the arm reaching in is nearer than anything it reaches for
+    inside = [median_z[label] for label in median_z if not at_edge[label]]
+    nearest_z = min(inside or median_z.values(), default=np.inf)
     best, best_score = 0, 0.0
     for label in eligible:
         area = stats[label, cv2.CC_STAT_AREA]
@@ -229,40 +303,56 @@ def _central(labels: np.ndarray, count: int, stats: np.ndarray, centroids: np.nd
         # more likely the other hand or a passer-by.
         distance = np.linalg.norm(centroids[label] - centre) / half_diagonal
         score = area / (1.0 + (2.0 * distance) ** 2)
-        x, y, w, h = stats[label, :4]
-        if p.border_discount < 1 and (x == 0 or y == 0 or x + w == width or y + h == height):
-            score *= p.border_discount  # an arm entering the frame, the room swept in at the image's edge
+        if at_edge[label]:
+            score *= p.border_discount  # an arm entering the view, the room swept in at the image's edge
         if label in median_z and np.isfinite(nearest_z):
             # The room behind the table seen moving through a flow error: deeper than the nearest candidate.
-            score /= 1.0 + ((median_z[label] - nearest_z) / p.depth_scale_m) ** 2
+            score /= 1.0 + (max(0.0, median_z[label] - nearest_z) / p.depth_scale_m) ** 2
         if score > best_score:
             best, best_score = label, score
     return best
 
 
+def depth_steps(depth0: np.ndarray, p: MotionSegmenterParams) -> np.ndarray:
+    """(H, W) bool: pixels within `opening_px` of a depth step over `depth_step_m` (unknown depth counts as far)."""
+    z = np.where(np.isfinite(depth0) & (depth0 > 0), depth0, 1e3).astype(np.float32)
+    kernel = disk(p.opening_px)
+    return (cv2.dilate(z, kernel) - cv2.erode(z, kernel)) > p.depth_step_m
+
+
 def moving_component(moving: np.ndarray, hand: np.ndarray | None, depth0: np.ndarray, static: np.ndarray,
-                     p: MotionSegmenterParams) -> np.ndarray:
+                     edge: np.ndarray, p: MotionSegmenterParams) -> np.ndarray:
     """(H, W) bool: the component of `moving` (uint8) most likely the object, by the hand rule, else the centre
     rule; empty when none qualifies."""
     count, labels, stats, centroids = cv2.connectedComponentsWithStats(moving, connectivity=8)
-    # A component scores by its pixels that are not static: a flow halo is all static, an object is not.
+    # A component scores by its pixels that are not static, nor at a depth step: a flow halo is all static, and
+    # dense flow smooths over depth edges (a strip along the table's rim), while an object has an inside.
     stats = stats.copy()
-    stats[:, cv2.CC_STAT_AREA] = np.bincount(labels[~static], minlength=count)
+    stats[:, cv2.CC_STAT_AREA] = np.bincount(labels[~static & ~depth_steps(depth0, p)], minlength=count)
+    at_edge = _at_edge(labels, count, edge) if p.border_discount < 1 else np.zeros(count, dtype=bool)
     if hand is not None and p.hand_contact_px > 0:
-        best = _hand_adjacent(labels, stats, hand, depth0, p)
+        best = _hand_adjacent(labels, stats, at_edge, hand, depth0, p)
         if best:
             return labels == best
-    best = _central(labels, count, stats, centroids, depth0, p)
+    best = _central(labels, count, stats, centroids, at_edge, depth0, p)
     return labels == best if best else np.zeros_like(moving, dtype=bool)
 
 
-def with_footprint(mask: np.ndarray, vacated: np.ndarray, p: MotionSegmenterParams) -> np.ndarray:
+def with_footprint(mask: np.ndarray, vacated: np.ndarray, moving: np.ndarray, edge: np.ndarray,
+                   p: MotionSegmenterParams) -> np.ndarray:
     """The moving component `mask` judged by the footprints in `vacated` (uint8), the surest evidence: the mask
     joined by the footprint it overlaps (flow covers the whole object), or that footprint alone when the mask is
-    mostly something else, or the biggest footprint when it overlaps none; the mask when there is no footprint."""
+    mostly something else, or the biggest footprint when it overlaps none; the mask when there is no footprint.
+    A footprint joined to the edge of the view by what moves (`moving`, uint8) is where the arm was, reaching in
+    from beyond: it counts only when nothing else moved."""
     count, labels, stats, _ = cv2.connectedComponentsWithStats(vacated, connectivity=8)
     areas = stats[:, cv2.CC_STAT_AREA]
     footprints = [k for k in range(1, count) if areas[k] >= p.min_vacated_px]
+    if p.border_discount < 1 and footprints:
+        reach_count, reach = cv2.connectedComponents(((vacated > 0) | (moving > 0)).astype(np.uint8), connectivity=8)
+        reaching = np.isin(reach, np.nonzero(_at_edge(reach, reach_count, edge))[0]) & (reach > 0)
+        inside = [k for k in footprints if not reaching[labels == k].any()]
+        footprints = inside if inside or mask.any() else footprints
     if not footprints:
         return mask
     touching = np.intersect1d(np.unique(labels[mask]), footprints)
@@ -393,7 +483,8 @@ class MotionSegmenter:
             hand = np.asarray(clip.hand_masks[0], dtype=bool)
         elif clip.lead_in is not None and clip.lead_in.depth is not None:
             hand = self.arrived(clip.lead_in)
-        region = self.chosen(evidence, hand, depth[0])
+        region = self.chosen(evidence, hand, depth[0], view_edge(clip.frames),
+                             distance_from_camera(depth[0], clip.intrinsics))
         if not self.params.complete_object or not region.any():
             return region
         return self.completed(region, evidence, clip, depth, hand)
@@ -416,16 +507,24 @@ class MotionSegmenter:
         came = cv2.morphologyEx(came.astype(np.uint8), cv2.MORPH_OPEN, disk(p.opening_px)) > 0
         return came if came.sum() >= p.min_vacated_px else None
 
-    def chosen(self, evidence: MotionEvidence, hand: np.ndarray | None, depth0: np.ndarray) -> np.ndarray:
+    def chosen(self, evidence: MotionEvidence, hand: np.ndarray | None, depth0: np.ndarray, edge: np.ndarray,
+               distance0: np.ndarray | None = None) -> np.ndarray:
         """The footprint the object left, with the moving component it touches; else the moving component: with
         hand masks, the hand's pixels are excluded and the biggest component touching the hand (discounted by its
         depth behind the hand) wins; without (or when none touches the hand), the biggest region near the image
-        centre, discounted at the image border and by its depth behind the nearest candidate. Components are sized
-        by their pixels that are not static."""
+        centre, discounted by its depth behind the nearest candidate. By either rule a component at the edge of the
+        view (`edge`) is discounted, and moving pixels out of reach (`distance0`, metres from the camera per pixel;
+        None: no limit) are no candidates. Components
+        are sized by their pixels that are neither static nor at a depth step."""
         p = self.params
-        moving = _cleaned(evidence.moving, hand, p.opening_px, p)
+        moving = evidence.moving
+        if distance0 is not None:
+            with np.errstate(invalid="ignore"):
+                moving = moving & ~(distance0 > p.max_reach_m)
+        moving = _cleaned(moving, hand, p.opening_px, p)
         vacated = _cleaned(evidence.vacated, hand, 1, p, close=False)  # footprints of small objects are small
-        return with_footprint(moving_component(moving, hand, depth0, evidence.static, p), vacated, p)
+        return with_footprint(moving_component(moving, hand, depth0, evidence.static, edge, p), vacated, moving, edge,
+                              p)
 
     def completed(self, region: np.ndarray, evidence: MotionEvidence, clip: ClipInput, depth: np.ndarray,
                   hand: np.ndarray | None) -> np.ndarray:

@@ -151,6 +151,14 @@ class CorpusTruth:
             self._truths[video_id] = VideoTruth.from_tables(rows("frames"), rows("object_poses"))
         return self._truths[video_id]
 
+    def start_point(self, clip_id: str, t_start: float) -> np.ndarray | None:
+        """The clip's material point (its object's visible centroid) in the camera of the frame at `t_start` (s from
+        the video's first frame); None where no part of it is in sight there."""
+        action = self.actions[clip_id]
+        frame = int(np.rint(t_start * self.videos[action["video_id"]]["fps"]))
+        positions = self._video(action["video_id"]).reexpress(action["object"], [frame]).positions
+        return None if positions is None else positions[0]
+
     def reexpress(self, row: dict) -> Reexpressed:
         """GT for a `trajectories` row (status 'ok'): its timestamps are seconds from the video's first frame."""
         action = self.actions[row["clip_id"]]
