@@ -117,11 +117,11 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
     """Moving, reliable, vacated and static maps of the start frame for one frame pair.
 
     Dense flow 0 -> k (`checked_flow`, straight or through the image's homography) is checked forward-backward
-    (occluded pixels fail). The camera-induced motion is the rigid
-    3D motion that explains most reliable flow: lift pixel p with its depth to X and its flow target with frame k's
-    depth to X', RANSAC-fit X' = R X + t. A pixel moves independently when its flow target misses the projection of
-    R X + t by more than `residual_px`; it is vacated when frame k's depth at that projection lies behind R X + t,
-    static when frame k shows the same depth and grey level there."""
+    (occluded pixels fail). The camera-induced motion is the rigid 3D motion that explains most reliable flow: lift
+    pixel p with its depth to X and its flow target with frame k's depth to X', RANSAC-fit X' = R X + t. A pixel
+    moves independently when its flow target misses the projection of R X + t by more than `residual_px`; it is
+    vacated when frame k's depth at that projection lies behind R X + t, static when frame k shows the same depth
+    and grey level there."""
     height, width = gray0.shape
     known0 = np.isfinite(depth0) & (depth0 > 0)
     # frame k seen from the start camera's view: DIS's coarse-to-fine search reaches only so far, and a head turning
