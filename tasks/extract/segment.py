@@ -113,7 +113,8 @@ class _Seen:
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
-                       intrinsics: Intrinsics, params: MotionSegmenterParams) -> MotionEvidence:
+                       intrinsics: Intrinsics, params: MotionSegmenterParams,
+                       features0: Features | None = None) -> MotionEvidence:
     """Moving, reliable, vacated and static maps of the start frame for one frame pair.
 
     Dense flow 0 -> k (`checked_flow`, straight or through the image's homography) is checked forward-backward
@@ -121,14 +122,16 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
     pixel p with its depth to X and its flow target with frame k's depth to X', RANSAC-fit X' = R X + t. A pixel
     moves independently when its flow target misses the projection of R X + t by more than `residual_px`; it is
     vacated when frame k's depth at that projection lies behind R X + t, static when frame k shows the same depth
-    and grey level there."""
+    and grey level there. `features0`: the start frame's `sift_features`, where the caller compares it with
+    several frames (computed here otherwise)."""
     height, width = gray0.shape
     known0 = np.isfinite(depth0) & (depth0 > 0)
     # frame k seen from the start camera's view: DIS's coarse-to-fine search reaches only so far, and a head turning
     # in the window slides (and turns, and foreshortens) the image farther; where it barely moved, the warp's
     # resampling only blurs: the flow the forward-backward check trusts more is kept
     target, reliable = max((checked_flow(gray0, gray_k, h, params.forward_backward_px)
-                            for h in (np.eye(3), camera_homography(gray0, gray_k))),
+                            for h in (np.eye(3), camera_homography(sift_features(gray0) if features0 is None
+                                                                   else features0, sift_features(gray_k)))),
                            key=lambda flow: int((flow[1] & known0).sum()))
     reliable &= known0
     target_u, target_v = target[..., 0], target[..., 1]
@@ -192,20 +195,26 @@ def checked_flow(gray0: np.ndarray, gray_k: np.ndarray, homography: np.ndarray,
     return target.reshape(height, width, 2).astype(np.float32), reliable
 
 
-def camera_homography(gray0: np.ndarray, gray_k: np.ndarray, min_matches: int = 12) -> np.ndarray:
+Features = tuple[np.ndarray, np.ndarray | None]  # (N, 2) keypoint positions, (N, 128) SIFT descriptors
+
+
+def sift_features(gray: np.ndarray) -> Features:
+    keys, descriptors = cv2.SIFT_create(nfeatures=2000).detectAndCompute(gray, None)
+    return np.float64([key.pt for key in keys]).reshape(-1, 2), descriptors
+
+
+def camera_homography(features0: Features, features_k: Features, min_matches: int = 12) -> np.ndarray:
     """(3, 3) start-frame pixels -> frame k: the homography of the most SIFT matches (Lowe's ratio test, RANSAC),
     the image's motion under the camera's turn; the identity where too few features match."""
-    sift = cv2.SIFT_create(nfeatures=2000)
-    keys0, desc0 = sift.detectAndCompute(gray0, None)
-    keys_k, desc_k = sift.detectAndCompute(gray_k, None)
-    if desc0 is None or desc_k is None or len(keys0) < min_matches or len(keys_k) < min_matches:
+    (points0, desc0), (points_k, desc_k) = features0, features_k
+    if desc0 is None or desc_k is None or len(points0) < min_matches or len(points_k) < min_matches:
         return np.eye(3)
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc0, desc_k, k=2)
     good = [m for m, n in (pair for pair in pairs if len(pair) == 2) if m.distance < 0.75 * n.distance]
     if len(good) < min_matches:
         return np.eye(3)
-    a = np.float64([keys0[m.queryIdx].pt for m in good])
-    b = np.float64([keys_k[m.trainIdx].pt for m in good])
+    a = points0[[m.queryIdx for m in good]]
+    b = points_k[[m.trainIdx for m in good]]
     homography, inliers = cv2.findHomography(a, b, cv2.RANSAC, 3.0)
     if homography is None or inliers.sum() < min_matches:
         return np.eye(3)
@@ -315,7 +324,7 @@ def _central(labels: np.ndarray, count: int, stats: np.ndarray, centroids: np.nd
 
 def depth_steps(depth0: np.ndarray, p: MotionSegmenterParams) -> np.ndarray:
     """(H, W) bool: pixels within `opening_px` of a depth step over `depth_step_m` (unknown depth counts as far)."""
-    z = np.where(np.isfinite(depth0) & (depth0 > 0), depth0, 1e3).astype(np.float32)
+    z = np.nan_to_num(_known_depth(depth0), nan=1e3).astype(np.float32)
     kernel = disk(p.opening_px)
     return (cv2.dilate(z, kernel) - cv2.erode(z, kernel)) > p.depth_step_m
 
@@ -461,8 +470,9 @@ class MotionSegmenter:
         votes, reliable_pairs, vacated_pairs, static_pairs = (np.zeros(gray[0].shape) for _ in range(4))
         known = np.isfinite(depth[0]) & (depth[0] > 0)
         pairs = []
+        features0 = sift_features(gray[0])  # the start frame is compared with every one of them
         for k in sorted({max(1, round(f * (clip.num_frames - 1))) for f in p.pair_fractions}):
-            pair = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p)
+            pair = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p, features0)
             if pair.reliable.sum() < p.min_reliable_fraction * known.sum():
                 continue  # too little flow survives the check to fit the camera: the pair would mislead
             votes += pair.moving
@@ -500,8 +510,9 @@ class MotionSegmenter:
         depth = np.asarray(lead_in.depth, dtype=np.float32)
         known = np.isfinite(depth[-1]) & (depth[-1] > 0)
         came = np.zeros(known.shape, dtype=bool)
+        start_features = sift_features(gray[-1])
         for k in range(lead_in.num_frames - 1):
-            pair = independent_motion(gray[-1], gray[k], depth[-1], depth[k], lead_in.intrinsics, p)
+            pair = independent_motion(gray[-1], gray[k], depth[-1], depth[k], lead_in.intrinsics, p, start_features)
             if pair.reliable.sum() >= p.min_reliable_fraction * known.sum():
                 came |= (pair.vacated | pair.moving) & ~pair.static
         came = cv2.morphologyEx(came.astype(np.uint8), cv2.MORPH_OPEN, disk(p.opening_px)) > 0

@@ -154,9 +154,7 @@ class CorpusTruth:
     def start_point(self, clip_id: str, t_start: float) -> np.ndarray | None:
         """The clip's material point (its object's visible centroid) in the camera of the frame at `t_start` (s from
         the video's first frame); None where no part of it is in sight there."""
-        action = self.actions[clip_id]
-        frame = int(np.rint(t_start * self.videos[action["video_id"]]["fps"]))
-        positions = self._video(action["video_id"]).reexpress(action["object"], [frame]).positions
+        positions = self.reexpress({"clip_id": clip_id, "timestamps": [t_start]}).positions
         return None if positions is None else positions[0]
 
     def reexpress(self, row: dict) -> Reexpressed:
