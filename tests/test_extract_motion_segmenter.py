@@ -105,6 +105,25 @@ def test_motion_segmenter_prefers_the_component_the_hand_holds():
     assert mask[60, 80] and not mask[60, 10] and not mask[20, 120]
 
 
+def test_what_touches_the_hand_and_the_edge_of_the_view_is_the_arm():
+    """The hand marked reaches in from the image's bottom edge, still short of the object; beside it moves the rest
+    of the arm that its mask missed, out to the edge. The object, moving near the centre, touches neither and wins:
+    the hand rule does not take the arm just for touching the hand."""
+    height, width = 120, 160
+    hand = np.zeros((height, width), bool)
+    hand[95:120, 70:90] = True
+    moving = np.zeros((height, width), bool)
+    moving[100:120, 90:100] = True  # the rest of the arm
+    moving[40:60, 50:75] = True  # the object
+    moving[hand] = True
+    depth = np.full((2, height, width), 0.8, np.float32)
+    depth[:, 95:120, 70:100] = 0.5
+    segmenter = MotionSegmenter(MotionSegmenterParams(complete_object=False))
+    segmenter.evidence = lambda clip, depth: MotionEvidence(moving, moving, np.zeros_like(moving), np.zeros_like(moving))
+    mask = segmenter.segment(_stub_clip(hand), depth)
+    assert mask[50, 60] and not mask[100:].any()
+
+
 def test_what_reaches_in_from_beyond_the_view_is_not_the_object():
     """An undistorted fisheye view (black outside its circle): the arm reaches in from the circle's edge, nearer
     than the table, moving, and leaves a footprint where it was; the object, 12x12 px at the centre, moves and
@@ -284,6 +303,52 @@ def test_completion_grows_a_partial_region_to_the_whole_object_and_drops_static_
     assert _iou(region, truth) < 0.3
     assert _iou(completed, truth) > 0.7 and (completed & truth).sum() > 0.97 * completed.sum()
     assert (completed & halo).sum() < 0.1 * halo.sum()
+
+
+def _slid_flat_plank():
+    """A flat grey plank (no texture at all, 45 x 15 cm at 0.75 m) slid 19 cm across a textured table, seen by a
+    still camera; the evidence of the one compared frame is exact (flow, camera motion). (clip, depth, evidence,
+    the plank's start pixels)."""
+    from tasks.extract.rotate import RobustFit
+
+    height, width, slide = 160, 200, 50
+    table = (60 + 120 * smooth_texture(np.random.default_rng(5), 256)[:height, :width, 0]).astype(np.uint8)
+    plank = np.zeros((height, width), bool)
+    plank[30:70, 20:140] = True
+    moved = np.roll(plank, slide, axis=0)
+    frames = np.stack([np.where(m, 200, table) for m in (plank, moved)])[..., None].repeat(3, axis=3)
+    depth = np.stack([np.where(m, 0.75, 0.8) for m in (plank, moved)]).astype(np.float32)
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    target = np.stack([u, np.where(plank, v + slide, v)], axis=2)
+    everywhere, nothing = np.ones((height, width), bool), np.zeros((height, width), bool)
+    pair = MotionEvidence(plank, everywhere, plank, ~plank, RobustFit(np.eye(3), np.zeros(3), everywhere.ravel()),
+                          target)
+    evidence = MotionEvidence(plank, everywhere.astype(float), plank, ~plank & ~moved, pairs=((1, pair),))
+    clip = dataclasses.replace(_stub_clip(None), frames=frames, intrinsics=Intrinsics(200.0, 200.0, 99.5, 79.5))
+    return clip, depth, evidence, plank
+
+
+def test_completion_grows_over_a_flat_object_the_camera_sees_it_leave():
+    """No patch of the plank has texture to correlate; its pixels are still the object's where the object's motion
+    finds them at their depth and grey level and the camera's finds the table they left. The table the plank slid
+    onto, which the camera's motion finds covered, and the table beside it stay out."""
+    clip, depth, evidence, plank = _slid_flat_plank()
+    strip = plank & (np.arange(plank.shape[1]) < 24)[None, :]
+    completed = MotionSegmenter().completed(strip, evidence, clip, depth, None)  # one round
+    assert completed.sum() > 8 * strip.sum() and (completed & ~plank).sum() == 0
+
+
+def test_completion_grows_until_the_object_is_covered():
+    """One round reaches only as far as a few times the seed's own radius; each round's region seeds the next."""
+    clip, depth, evidence, plank = _slid_flat_plank()
+    strip = plank & (np.arange(plank.shape[1]) < 24)[None, :]
+    segmenter = MotionSegmenter()
+    segmenter.evidence = lambda clip, depth: evidence
+    segmenter.chosen = lambda *args: strip
+    once = MotionSegmenter(MotionSegmenterParams(completion_rounds=1))
+    once.evidence, once.chosen = segmenter.evidence, segmenter.chosen
+    assert _iou(once.segment(clip, depth), plank) < 0.7
+    assert _iou(segmenter.segment(clip, depth), plank) > 0.95
 
 
 def test_static_components_lose_the_choice():

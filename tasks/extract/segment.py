@@ -55,6 +55,7 @@ class MotionSegmenterParams:
     complete_object: bool = True  # clear the chosen region of static pixels and grow it by its own rigid motion
     completion_extent: float = 2.5  # completion candidates lie within this many times the region's own radius ...
     completion_radius_m: tuple[float, float] = (0.03, 0.25)  # ... clipped to these metres
+    completion_rounds: int = 8  # the grown region is grown again, its radius with it, until it stops growing
     object_inlier_m: float = 0.01  # RANSAC inlier distance of the object's rigid motion
     min_core_fraction: float = 0.1  # clearing static pixels may not leave less of the region than this
     completion_patch_px: int = 5
@@ -110,6 +111,12 @@ class _Seen:
 
     def depth_differs(self, p: MotionSegmenterParams) -> np.ndarray:
         return np.isfinite(self.depth) & ~self.depth_agrees(p)
+
+    def vacated(self, p: MotionSegmenterParams) -> np.ndarray:
+        """Frame k shows a farther surface there (`vacated_m`, `vacated_fraction`): what was at the point left."""
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(self.depth) & ((self.depth - self.z)
+                                              > np.maximum(p.vacated_m, p.vacated_fraction * self.z))
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
@@ -277,9 +284,9 @@ def _hand_adjacent(labels: np.ndarray, stats: np.ndarray, at_edge: np.ndarray, h
     best, best_score = 0, 0.0
     for label in np.unique(labels[near]):
         area = stats[label, cv2.CC_STAT_AREA]
-        if label == 0 or area < p.min_component_px:
-            continue
-        score = float(area) * (p.border_discount if at_edge[label] else 1.0)  # the rest of a partly marked arm
+        if label == 0 or area < p.min_component_px or at_edge[label]:
+            continue  # touching the hand and the edge of the view: the rest of a partly marked arm
+        score = float(area)
         if p.hand_depth_scale_m > 0 and np.isfinite(hand_z):
             z = z0[labels == label]
             behind = max(0.0, float(np.nanmedian(z)) - hand_z) if np.isfinite(z).any() else np.inf
@@ -440,6 +447,9 @@ def _pair_votes(points: np.ndarray, core: np.ndarray, index: np.ndarray, grey0: 
     apart = ((np.linalg.norm(by_object.uv - by_camera.uv, axis=1) > p.residual_px)
              | (np.abs(by_object.z - by_camera.z) > p.static_m)).reshape(grey0.shape)
     object_ok, camera_ok = (patch_explains(seen, grey0, p) for seen in (by_object, by_camera))
+    # a flat patch cannot correlate, but where the camera's motion finds the surface gone and the object's finds it
+    # at its depth and grey level, the object took it along (a table under a slide stays where it was)
+    object_ok |= (by_object.agrees(grey0.ravel(), p) & by_camera.vacated(p)).reshape(grey0.shape)
     return (apart & object_ok & by_camera.depth_differs(p).reshape(grey0.shape),
             apart & camera_ok & ~object_ok)
 
@@ -497,7 +507,12 @@ class MotionSegmenter:
                              distance_from_camera(depth[0], clip.intrinsics))
         if not self.params.complete_object or not region.any():
             return region
-        return self.completed(region, evidence, clip, depth, hand)
+        for _ in range(self.params.completion_rounds):
+            grown = self.completed(region, evidence, clip, depth, hand)
+            if grown.sum() <= region.sum():
+                return grown
+            region = grown  # its radius grows with it: an object much bigger than its moving part is reached
+        return region
 
     def arrived(self, lead_in: ClipInput) -> np.ndarray | None:
         """Start-frame pixels whose surface was not there in an earlier frame (`lead_in`: earlier frames, then the
@@ -547,7 +562,9 @@ class MotionSegmenter:
         own depth, into frame k. A motion explains a pixel when frame k's depth there agrees and the grey levels
         around it correlate with the start frame's (`completion_patch_px` square, normalised correlation at least
         `min_correlation`, texture at least `min_texture_grey`): a single grey level would also match the table,
-        which a slide or a put-down maps onto itself. A candidate votes for the object when the object's motion
+        which a slide or a put-down maps onto itself. It also explains a pixel whose own grey level and depth agree
+        there while the camera's motion finds a farther surface (the surface left with the object): so a flat
+        patch of the object counts, and the table, which stays, does not. A candidate votes for the object when the object's motion
         explains it while the camera's finds another depth; for the camera when only the camera's explains it;
         pairs where the two motions take it to the same spot do not vote."""
         p = self.params
