@@ -256,7 +256,8 @@ def _cleaned(pixels: np.ndarray, hand: np.ndarray | None, radius_px: int, p: Mot
 def view_edge(frames: np.ndarray) -> np.ndarray:
     """(H, W) bool: the pixels at the edge of the view, the image border and those next to where no frame shows
     anything (outside an undistorted fisheye's circle); what touches it reaches in from beyond the view (the arm)."""
-    outside = frames.max(axis=(0, 3)) == 0
+    outside = frames[0].max(axis=2) == 0  # then only those pixels through the other frames: most never are black
+    outside[outside] = frames[:, outside].max(axis=(0, 2)) == 0
     edge = cv2.dilate(outside.astype(np.uint8), disk(1)) > 0
     edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
     return edge
@@ -476,12 +477,13 @@ class MotionSegmenter:
         least `vacated_min_pairs` pairs; `static`, those static in `min_static_pairs` and never vacated; `pairs`,
         each compared frame's own evidence."""
         p = self.params
-        gray = [cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in clip.frames]
+        compared = sorted({max(1, round(f * (clip.num_frames - 1))) for f in p.pair_fractions})
+        gray = {k: cv2.cvtColor(clip.frames[k], cv2.COLOR_RGB2GRAY) for k in [0, *compared]}
         votes, reliable_pairs, vacated_pairs, static_pairs = (np.zeros(gray[0].shape) for _ in range(4))
         known = np.isfinite(depth[0]) & (depth[0] > 0)
         pairs = []
         features0 = sift_features(gray[0])  # the start frame is compared with every one of them
-        for k in sorted({max(1, round(f * (clip.num_frames - 1))) for f in p.pair_fractions}):
+        for k in compared:
             pair = independent_motion(gray[0], gray[k], depth[0], depth[k], clip.intrinsics, p, features0)
             if pair.reliable.sum() < p.min_reliable_fraction * known.sum():
                 continue  # too little flow survives the check to fit the camera: the pair would mislead
