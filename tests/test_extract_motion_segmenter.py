@@ -296,7 +296,7 @@ def test_completion_grows_a_partial_region_to_the_whole_object_and_drops_static_
     halo[max(0, ys.min() - 12):ys.min(), xs.min():xs.min() + 20] = True
     halo &= ~truth
     region = quarter | halo
-    segmenter = MotionSegmenter(MotionSegmenterParams(pair_fractions=(0.15, 0.3, 0.45)))
+    segmenter = MotionSegmenter(MotionSegmenterParams(pair_fractions=(0.15, 0.3, 0.45), completion_rounds=1))
     evidence = segmenter.evidence(clip, clip.depth)
     assert (evidence.static & halo).sum() > 0.8 * halo.sum()  # the camera's motion explains the table
     completed = segmenter.completed(region, evidence, clip, clip.depth, None)
@@ -334,7 +334,8 @@ def test_completion_grows_over_a_flat_object_the_camera_sees_it_leave():
     onto, which the camera's motion finds covered, and the table beside it stay out."""
     clip, depth, evidence, plank = _slid_flat_plank()
     strip = plank & (np.arange(plank.shape[1]) < 24)[None, :]
-    completed = MotionSegmenter().completed(strip, evidence, clip, depth, None)  # one round
+    completed = MotionSegmenter(MotionSegmenterParams(completion_rounds=1)).completed(strip, evidence, clip, depth,
+                                                                                      None)
     assert completed.sum() > 8 * strip.sum() and (completed & ~plank).sum() == 0
 
 

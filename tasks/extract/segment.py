@@ -113,10 +113,14 @@ class _Seen:
         return np.isfinite(self.depth) & ~self.depth_agrees(p)
 
     def vacated(self, p: MotionSegmenterParams) -> np.ndarray:
-        """Frame k shows a farther surface there (`vacated_m`, `vacated_fraction`): what was at the point left."""
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(self.depth) & ((self.depth - self.z)
-                                              > np.maximum(p.vacated_m, p.vacated_fraction * self.z))
+        """Frame k shows a farther surface there: what was at the point left."""
+        return np.isfinite(self.depth) & _farther(self.depth, self.z, p)
+
+
+def _farther(seen: np.ndarray, z: np.ndarray, p: MotionSegmenterParams) -> np.ndarray:
+    """The depth `seen` lies behind z by more than `vacated_m` or `vacated_fraction` of z, whichever is more."""
+    with np.errstate(invalid="ignore"):
+        return (seen - z) > np.maximum(p.vacated_m, p.vacated_fraction * z)
 
 
 def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray, depth_k: np.ndarray,
@@ -166,8 +170,7 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
     nearest = cv2.erode(np.where(known_k, depth_k, np.inf).astype(np.float32), np.ones((5, 5), np.uint8))
     seen = np.where(np.isfinite(seen_static.depth),
                     sample_depth(np.where(np.isfinite(nearest), nearest, 0.0), predicted, np.inf), np.nan)
-    with np.errstate(invalid="ignore"):
-        behind = (seen - seen_static.z) > np.maximum(params.vacated_m, params.vacated_fraction * seen_static.z)
+    behind = _farther(seen, seen_static.z, params)
     static = seen_static.agrees(gray0.reshape(-1).astype(np.float32), params).reshape(height, width)
     return MotionEvidence(reliable & (residual > params.residual_px), reliable, behind.reshape(height, width) & known0,
                           static & known0, camera, np.stack([target_u, target_v], axis=2))
@@ -429,7 +432,7 @@ def _padded_window(pixels: np.ndarray, pad: int) -> tuple[slice, slice]:
             slice(max(0, cols.min() - pad), min(width, cols.max() + pad + 1)))
 
 
-def _pair_votes(points: np.ndarray, core: np.ndarray, index: np.ndarray, grey0: np.ndarray, frame_k: np.ndarray,
+def _pair_votes(points: np.ndarray, core: np.ndarray, index: np.ndarray, grey0: np.ndarray, grey_k: np.ndarray,
                 depth_k: np.ndarray, pair: MotionEvidence, intrinsics: Intrinsics,
                 p: MotionSegmenterParams) -> tuple[np.ndarray, np.ndarray] | None:
     """One compared frame k's (object votes, camera votes) over the window (`index`: its flat pixel indices,
@@ -441,7 +444,6 @@ def _pair_votes(points: np.ndarray, core: np.ndarray, index: np.ndarray, grey0: 
     fit, target, z_k = fit[np.isfinite(z_k)], target[np.isfinite(z_k)], z_k[np.isfinite(z_k)]
     if len(fit) < 6:
         return None
-    grey_k = cv2.cvtColor(frame_k, cv2.COLOR_RGB2GRAY)
     motion = robust_kabsch(points[fit], backproject(target, z_k, intrinsics), p.object_inlier_m)
     by_object = _Seen.under(motion, points[index], grey_k, depth_k, intrinsics)
     by_camera = _Seen.under(pair.camera, points[index], grey_k, depth_k, intrinsics)
@@ -509,12 +511,7 @@ class MotionSegmenter:
                              distance_from_camera(depth[0], clip.intrinsics))
         if not self.params.complete_object or not region.any():
             return region
-        for _ in range(self.params.completion_rounds):
-            grown = self.completed(region, evidence, clip, depth, hand)
-            if grown.sum() <= region.sum():
-                return grown
-            region = grown  # its radius grows with it: an object much bigger than its moving part is reached
-        return region
+        return self.completed(region, evidence, clip, depth, hand)
 
     def arrived(self, lead_in: ClipInput) -> np.ndarray | None:
         """Start-frame pixels whose surface was not there in an earlier frame (`lead_in`: earlier frames, then the
@@ -541,9 +538,9 @@ class MotionSegmenter:
         hand masks, the hand's pixels are excluded and the biggest component touching the hand (discounted by its
         depth behind the hand) wins; without (or when none touches the hand), the biggest region near the image
         centre, discounted by its depth behind the nearest candidate. By either rule a component at the edge of the
-        view (`edge`) is discounted, and moving pixels out of reach (`distance0`, metres from the camera per pixel;
-        None: no limit) are no candidates. Components
-        are sized by their pixels that are neither static nor at a depth step."""
+        view (`edge`) is discounted (the hand rule skips it), and moving pixels out of reach (`distance0`, metres from
+        the camera per pixel; None: no limit) are no candidates. Components are sized by their pixels that are
+        neither static nor at a depth step."""
         p = self.params
         moving = evidence.moving
         if distance0 is not None:
@@ -566,9 +563,12 @@ class MotionSegmenter:
         `min_correlation`, texture at least `min_texture_grey`): a single grey level would also match the table,
         which a slide or a put-down maps onto itself. It also explains a pixel whose own grey level and depth agree
         there while the camera's motion finds a farther surface (the surface left with the object): so a flat
-        patch of the object counts, and the table, which stays, does not. A candidate votes for the object when the object's motion
-        explains it while the camera's finds another depth; for the camera when only the camera's explains it;
-        pairs where the two motions take it to the same spot do not vote."""
+        patch of the object counts, and the table, which stays, does not. A candidate votes for the object when the
+        object's motion explains it while the camera's finds another depth; for the camera when only the camera's
+        explains it; pairs where the two motions take it to the same spot do not vote.
+
+        The grown region is grown again, its radius with it, until it stops growing (at most `completion_rounds`):
+        an object much bigger than its moving part is reached."""
         p = self.params
         height, width = region.shape
         known = (np.isfinite(depth[0]) & (depth[0] > 0)).ravel()
@@ -576,23 +576,30 @@ class MotionSegmenter:
         points = backproject(np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64),
                              np.where(known, depth[0].ravel(), 1.0), clip.intrinsics)
         static = evidence.static.ravel()
-        core = _core(region.ravel(), known, static, p)
-        if not core.any():
-            return region  # no depth on the region: nothing to lift, nothing to grow by
-        candidate = _candidates(points, core, known, static, hand, p)
-        # correlations are taken over whole patches: the window holds a patch around every candidate
-        window = _padded_window((candidate | core).reshape(height, width), p.completion_patch_px)
-        index = np.ravel_multi_index(np.mgrid[window].reshape(2, -1), (height, width))
-        grey0 = cv2.cvtColor(clip.frames[0], cv2.COLOR_RGB2GRAY)[window].astype(np.float32)
-        object_votes, camera_votes = np.zeros(grey0.shape), np.zeros(grey0.shape)
-        for k, pair in evidence.pairs:
-            votes = _pair_votes(points, core, index, grey0, clip.frames[k], depth[k], pair, clip.intrinsics, p)
-            if votes is not None:
-                object_votes += votes[0]
-                camera_votes += votes[1]
-        keep = np.zeros((height, width), dtype=bool)
-        keep[window] = (object_votes >= 1) & (object_votes > camera_votes)
-        keep &= candidate.reshape(height, width)
-        keep |= core.reshape(height, width)
-        out = _touching_core(keep, core)
-        return out & ~hand if hand is not None else out
+        grey = {k: cv2.cvtColor(clip.frames[k], cv2.COLOR_RGB2GRAY) for k in [0, *(k for k, _ in evidence.pairs)]}
+        for _ in range(p.completion_rounds):
+            core = _core(region.ravel(), known, static, p)
+            if not core.any():
+                return region  # no depth on the region: nothing to lift, nothing to grow by
+            candidate = _candidates(points, core, known, static, hand, p)
+            # correlations are taken over whole patches: the window holds a patch around every candidate
+            window = _padded_window((candidate | core).reshape(height, width), p.completion_patch_px)
+            index = np.ravel_multi_index(np.mgrid[window].reshape(2, -1), (height, width))
+            grey0 = grey[0][window].astype(np.float32)
+            object_votes, camera_votes = np.zeros(grey0.shape), np.zeros(grey0.shape)
+            for k, pair in evidence.pairs:
+                votes = _pair_votes(points, core, index, grey0, grey[k], depth[k], pair, clip.intrinsics, p)
+                if votes is not None:
+                    object_votes += votes[0]
+                    camera_votes += votes[1]
+            keep = np.zeros((height, width), dtype=bool)
+            keep[window] = (object_votes >= 1) & (object_votes > camera_votes)
+            keep &= candidate.reshape(height, width)
+            keep |= core.reshape(height, width)
+            grown = _touching_core(keep, core)
+            grown = grown & ~hand if hand is not None else grown
+            stopped = grown.sum() <= region.sum()
+            region = grown
+            if stopped:
+                break
+        return region
