@@ -49,7 +49,7 @@ SMOKE = {
         [rf"^\| nymeria +\| +1/1 \(100%\) \| +{NUMBER} / +{NUMBER} \| +{NUMBER} / +{NUMBER} \| +{NUMBER} / +{NUMBER} \|",
          r"^  speed nymeria: 1 clips in"]),
     "extract_yield.py": (
-        ["--seeds", "5", "--datasets", "nymeria", "--clips", "1", "--fisheye-size", "320", "--configs", "slam"],
+        ["--seeds", "5", "--datasets", "nymeria", "--clips", "1", "--fisheye-size", "160", "--configs", "slam"],
         [r"^\| nymeria \| 1/1 \| 1/1 \(100%\) \| - \|$", rf"^extracted clips: position {NUMBER} / {NUMBER} mm"]),
     "extract_speed.py": (
         ["--clips", "1", "--frames", "8", "--size", "120x160"],
