@@ -46,6 +46,7 @@ from tasks.extract.action import NarrationBoundsParams  # noqa: E402
 from tasks.extract.backends import ExtractConfig, HandLabelParams, LeadInParams, PipelineParams  # noqa: E402
 from tasks.extract.camera_motion import ColoredICPParams  # noqa: E402
 from tasks.extract.photometric import PhotometricParams  # noqa: E402
+from tasks.extract.segment import MotionSegmenterParams  # noqa: E402
 from tasks.extract.pipeline import surface_centroid  # noqa: E402
 from tasks.extract.surface import SurfaceBridgeParams, SurfaceICPParams  # noqa: E402
 from tasks.extract.track import KLTParams  # noqa: E402
@@ -61,6 +62,9 @@ CONFIGS = {
     # what `egolake ingest` runs: the dataset's camera poses where it ships them (slam), colored ICP elsewhere
     "auto": ExtractConfig(camera_motion="auto"),
     "motion": ExtractConfig(segmenter="motion", camera_motion="colored-icp"),
+    # mask-free before session 28: the start region's completion by pair flows only, not again by the tracked motion
+    "motion-v4": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
+                               motion=MotionSegmenterParams(tracked_completion_frames=0)),
     # the same with the sidecars' hand labels, as every mask-free row was measured until session 23
     "motion-hands": ExtractConfig(segmenter="motion", camera_motion="colored-icp",
                                   hand_labels=HandLabelParams(enabled=True)),

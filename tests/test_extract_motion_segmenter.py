@@ -352,6 +352,25 @@ def test_completion_grows_until_the_object_is_covered():
     assert _iou(segmenter.segment(clip, depth), plank) > 0.95
 
 
+def test_the_tracked_motion_completes_a_region_whose_flow_was_lost():
+    """Before tracking, the completion fits the object's motion to the flow of the region's own pixels; where that
+    flow is lost (a fast lift), it cannot grow. The motion the object was then tracked by grows it all the same,
+    over the flat plank, and not onto the table around it."""
+    from tasks.geometry import rigid
+
+    clip, depth, evidence, plank = _slid_flat_plank()
+    (k, pair), = evidence.pairs
+    lost = dataclasses.replace(evidence, pairs=((k, dataclasses.replace(pair, reliable=np.zeros_like(pair.reliable))),))
+    strip = plank & (np.arange(plank.shape[1]) < 24)[None, :]
+    segmenter = MotionSegmenter()
+    assert (segmenter.completed(strip, lost, clip, depth, None) == strip).all()
+    slid = rigid(np.eye(3), np.array([0.0, 50 * 0.75 / clip.intrinsics.fy, 0.0]))  # 50 px at 0.75 m
+    grown = segmenter.tracked_completion(strip, clip, depth, [(1, slid, np.eye(4))])
+    assert _iou(grown, plank) > 0.95 and (grown & ~plank).sum() == 0
+    off = MotionSegmenter(MotionSegmenterParams(tracked_completion_frames=0))
+    assert (off.tracked_completion(strip, clip, depth, [(1, slid, np.eye(4))]) == strip).all()
+
+
 def test_static_components_lose_the_choice():
     """Of two hand-adjacent moving regions, the bigger one whose pixels the camera's motion explains (a halo) loses
     to the smaller one that is not static."""

@@ -184,3 +184,56 @@ def test_projected_background_points_are_hidden_where_something_passes_in_front(
     tracks = projected_background(uv0, depth, poses, Intrinsics(50.0, 50.0, 29.5, 19.5), tolerance_m=0.01)
     assert tracks.visible.tolist() == [[True, True], [False, True], [False, False]]
     assert np.allclose(tracks.uv[1], uv0)
+
+
+def test_a_sliver_of_an_object_keeps_its_depth_at_whole_pixels():
+    """An onion one or two pixels wide in the hand (a first sight of 13 pixels): each of its pixels has a neighbour
+    to the right or below across the depth step, so `sample_depth` gives none of them a depth, and the clip failed
+    with 2 object points. Where a mask keeps fewer than `min_object_points` that way, every pixel of it is a point,
+    at its own depth; a mask with an inside keeps its points off the depth step as before."""
+    from tasks.camera.pinhole import pixel_depth, sample_depth
+    from tasks.extract.pipeline import object_points
+
+    depth = np.full((40, 40), 0.9, np.float32)
+    sliver = np.zeros((40, 40), bool)
+    for i in range(14):
+        sliver[20 - i // 2, 10 + i] = True
+    depth[sliver] = 0.6
+    v, u = np.nonzero(sliver)
+    whole = np.stack([u, v], axis=1).astype(np.float64)
+    assert np.isnan(sample_depth(depth, whole)).all()
+    assert np.array_equal(pixel_depth(depth, whole), depth[v, u].astype(np.float64))
+    points = object_points(sliver, depth, PipelineParams())
+    assert sorted(map(tuple, points)) == sorted(map(tuple, whole))
+
+    blob = np.zeros((40, 40), bool)
+    blob[10:22, 10:22] = True
+    depth = np.where(blob, 0.6, 0.9).astype(np.float32)
+    inside = object_points(blob, depth, PipelineParams())
+    assert len(inside) >= PipelineParams().min_object_points and np.isfinite(sample_depth(depth, inside)).all()
+
+
+def test_the_grown_start_region_moves_the_material_point_not_the_motion():
+    """Where the segmenter grows its start region by the tracked motion, the trajectory is the same rigid motion of
+    the grown region's surface centroid: position(t) = R(t) c' + (position(t) - R(t) c)."""
+    from scipy.spatial.transform import Rotation
+
+    from tasks.extract.pipeline import _Chained, _completed_by_tracking, surface_centroid
+
+    toy = make_clip(num_frames=6, size=(120, 160), seed=1)
+    clip, truth = toy.clip, toy.clip.masks[0]
+    part = truth & (np.arange(truth.shape[1]) < np.nonzero(truth)[1].mean())[None, :]
+    c, c_whole = surface_centroid(part, clip.depth[0], clip), surface_centroid(truth, clip.depth[0], clip)
+    rotations = Rotation.random(6, random_state=0).as_matrix()
+    shifts = np.random.default_rng(0).normal(size=(6, 3))
+    chained = _Chained(rotations @ c + shifts, rotations, np.zeros((6, 2)), np.full(6, 50), np.ones(6, bool), 0.0)
+
+    class Grows:
+        def tracked_completion(self, region, clip, depth, motions):
+            assert [k for k, _, _ in motions] == list(range(6)) and (region == part).all()
+            return truth
+
+    backends = dataclasses.replace(build_backends(ExtractConfig(segmenter="motion")), segmenter=Grows())
+    mask, positions = _completed_by_tracking(clip, backends, clip.depth, part, chained,
+                                             np.tile(np.eye(4), (6, 1, 1)), c)
+    assert (mask == truth).all() and np.allclose(positions, rotations @ c_whole + shifts)

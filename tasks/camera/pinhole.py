@@ -36,6 +36,15 @@ def project(points: np.ndarray, k: Intrinsics) -> np.ndarray:
     return np.stack([k.fx * points[:, 0] / z + k.cx, k.fy * points[:, 1] / z + k.cy], axis=1)
 
 
+def pixel_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """The depth of whole pixels uv (N, 2), each its own, NaN where unknown. Where `sample_depth` gives one at a whole
+    pixel it is this; it gives none next to a depth step, which a sliver of an object one or two pixels wide is
+    everywhere."""
+    iu, iv = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    z = depth[iv, iu].astype(np.float64)
+    return np.where(np.isfinite(z) & (z > 0), z, np.nan)
+
+
 def sample_depth(depth: np.ndarray, uv: np.ndarray, max_relative_step: float = 0.05) -> np.ndarray:
     """Bilinear depth at sub-pixel positions (N, 2); NaN outside the image, where a neighbour is unknown, or across
     a depth discontinuity (neighbours differing by more than `max_relative_step` of the nearest), because blending

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from tasks.camera.pinhole import backproject, project, sample_depth
+from tasks.camera.pinhole import backproject, pixel_depth, project, sample_depth
 from tasks.errors import EmptyMaskError, RotationFitError, StartNotLinkedError, TooFewTrackedPointsError
 from tasks.extract.action import Bounds, trim_clip
 from tasks.extract.backends import Backends, PipelineParams
@@ -208,7 +208,10 @@ def object_points(mask: np.ndarray, depth0: np.ndarray, p) -> np.ndarray:
     """Start-frame object points to track, (N, 2): a grid on the mask eroded by `mask_erosion_px` (points keep off
     the silhouette, where depth mixes object and table and KLT windows straddle the edge), its step at least
     `object_point_spacing_px` unless the mask is too small for `min_sampled_points` at that step, eroding less on
-    small or hand-occluded masks until `min_sampled_points` with valid depth remain (else the most found)."""
+    small or hand-occluded masks until `min_sampled_points` with valid depth remain (else the most found). A point
+    counts where `sample_depth` finds no depth step around it; where that leaves fewer than `min_object_points`, the
+    mask is a sliver (an object one or two pixels wide in the hand), and every pixel of it with a depth of its own
+    is a point (`pixel_depth`: the seed frames' depth of every point set)."""
     best = np.zeros((0, 2))
     for radius in range(p.mask_erosion_px, -1, -1):
         region = cv2.erode(mask.astype(np.uint8), disk(radius)) > 0 if radius else mask
@@ -217,6 +220,11 @@ def object_points(mask: np.ndarray, depth0: np.ndarray, p) -> np.ndarray:
         if len(uv) >= p.min_sampled_points:
             return uv
         best = uv if len(uv) > len(best) else best
+    if len(best) < p.min_object_points:
+        v, u = np.nonzero(mask)
+        sliver = np.stack([u, v], axis=1).astype(np.float64)
+        sliver = sliver[np.isfinite(pixel_depth(depth0, sliver))]
+        best = sliver if len(sliver) > len(best) else best
     return best
 
 
@@ -234,6 +242,7 @@ class _Chained:
     rotations: np.ndarray
     track_2d: np.ndarray
     tracked_points: np.ndarray
+    by_points: np.ndarray  # (T,) bool: frames fitted by tracked object points (not by a surface, nor interpolated)
     track_seconds: float
 
 
@@ -322,6 +331,7 @@ def _point_set(frames: _ChainFrames, tracker, start: int, uv0: np.ndarray, timin
             tracks = tracker.track(frames.clip.frames[start:], uv0)
     if z is None:
         z = sample_depth(frames.depth[start:], tracks.uv)
+        z[0] = pixel_depth(frames.depth[start], uv0)
     usable = tracks.visible & np.isfinite(z)
     for k in range(1, len(tracks.uv)):
         usable[k] &= frames.on_mask(start + k, tracks.uv[k])
@@ -373,7 +383,7 @@ def _bridge(frames: _ChainFrames, tracker, masks, last_good: int, t: int, p: Pip
         return None
     with _timed(timings, "track"):
         pair = tracker.track(frames.clip.frames[[last_good, t]], uv)
-    z0 = sample_depth(frames.depth[last_good], uv)
+    z0 = pixel_depth(frames.depth[last_good], uv)
     z1 = sample_depth(frames.depth[t], pair.uv[1])
     ok = pair.visible[1] & np.isfinite(z0) & np.isfinite(z1) & frames.on_mask(t, pair.uv[1])
     return _rigid_fit(frames, frames.start_points(last_good, uv[ok], z0[ok]), pair.uv[1, ok], z1[ok], t, p)
@@ -505,6 +515,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     fitted[0] = True
     tracked = np.zeros(num_frames, dtype=int)
     tracked[0] = len(object_uv)
+    by_points = np.zeros(num_frames, dtype=bool)
     surface_bridge = backends.config.surface_bridge
     # each frame's object surface is built once per mask (a predicted mask changes as the fit goes): the start
     # frame's is the source of every bridged frame
@@ -545,6 +556,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         if result is None:
             # kept 0: the chain re-seeds on a bridged frame
             result, base, kept = _bridge(frames, tracker, masks, last_good, t, p, timings), last_good, 0
+        by_points[t] = result is not None
         if result is None and surface_bridge.enabled:
             if predicted:  # frame t's object pixels where the object would be, held still since its last fit
                 predict(t, motion[last_good])
@@ -599,7 +611,29 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     rotations = motion[:, :3, :3].copy()
     _fill_gaps(positions, rotations, fitted)
     return _Chained(positions, rotations, _projected_track(positions, start_from_camera, clip.intrinsics), tracked,
-                    timings["track"])
+                    by_points, timings["track"])
+
+
+def _completed_by_tracking(clip: ClipInput, backends: Backends, depth: np.ndarray, mask: np.ndarray,
+                           chained: _Chained, start_from_camera: np.ndarray,
+                           start_centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(start mask, positions): where the segmenter can grow its start region by the object's tracked motion
+    (`MotionSegmenter.tracked_completion`), from the frames fitted by tracked points, the trajectory's material
+    point becomes the grown region's surface centroid c'. The motion is the same, so position(t) moves by
+    R(t) (c' - c). Otherwise both as they were."""
+    complete = getattr(backends.segmenter, "tracked_completion", None)
+    if complete is None:
+        return mask, chained.positions
+    motions = []
+    for k in np.nonzero(chained.by_points)[0]:
+        camera_from_start = np.linalg.inv(start_from_camera[k])
+        object_motion = rigid(chained.rotations[k], chained.positions[k] - chained.rotations[k] @ start_centroid)
+        motions.append((int(k), camera_from_start @ object_motion, camera_from_start))
+    grown = complete(mask, clip, depth, motions)
+    centroid = surface_centroid(grown, depth[0], clip)
+    if centroid is None or grown.sum() < backends.config.pipeline.min_mask_pixels:
+        return mask, chained.positions
+    return grown, chained.positions + np.einsum("tij,j->ti", chained.rotations, centroid - start_centroid)
 
 
 def sight_starts(clip: ClipInput, backends: Backends) -> list[int]:
@@ -664,6 +698,7 @@ def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
         object_tracks = tracks.select(slice(0, len(object_uv)))
         # Depth at every tracked object point; a point counts in frame t if tracked and its depth is usable.
         object_z = sample_depth(depth, object_tracks.uv)
+        object_z[0] = pixel_depth(depth[0], object_uv)  # whole pixels: their own depth, a sliver's too
         usable = object_tracks.visible & np.isfinite(object_z)
         needed = max(p.min_object_points, int(np.ceil(p.min_kept_fraction * len(object_uv))))
         worst = int(np.argmin(usable.sum(axis=1)))
@@ -699,6 +734,10 @@ def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
             timings["rotate"] = timings.get("rotate", 0.0) - chained.track_seconds
             positions, rotations, object_track_2d, tracked = chained.positions, chained.rotations, \
                 chained.track_2d, chained.tracked_points
+            if per_frame_masks is None:
+                mask, positions = _completed_by_tracking(clip, backends, depth, mask, chained,
+                                                         motion.start_from_camera, start_centroid)
+                object_track_2d = _projected_track(positions, motion.start_from_camera, clip.intrinsics)
         else:
             positions = np.tile(start_centroid, (clip.num_frames, 1))
             rotations = np.tile(np.eye(3), (clip.num_frames, 1, 1))

@@ -10,6 +10,7 @@ from tasks.camera.pinhole import Intrinsics, backproject, project, sample_depth
 from tasks.errors import MissingInputError
 from tasks.extract.clip import ClipInput
 from tasks.extract.rotate import RobustFit, robust_kabsch
+from tasks.geometry import rigid, transform_points
 
 
 class OracleSegmenter:
@@ -56,6 +57,8 @@ class MotionSegmenterParams:
     completion_extent: float = 2.5  # completion candidates lie within this many times the region's own radius ...
     completion_radius_m: tuple[float, float] = (0.03, 0.25)  # ... clipped to these metres
     completion_rounds: int = 8  # the grown region is grown again, its radius with it, until it stops growing
+    # after tracking, the completion again with the object's tracked motion over this many frames (0: off)
+    tracked_completion_frames: int = 8
     object_inlier_m: float = 0.01  # RANSAC inlier distance of the object's rigid motion
     min_core_fraction: float = 0.1  # clearing static pixels may not leave less of the region than this
     completion_patch_px: int = 5
@@ -94,9 +97,9 @@ class _Seen:
     grey: np.ndarray  # (N,) frame k's grey level at the projection
 
     @classmethod
-    def under(cls, motion: RobustFit, points: np.ndarray, gray_k: np.ndarray, depth_k: np.ndarray,
+    def under(cls, k_from_start: np.ndarray, points: np.ndarray, gray_k: np.ndarray, depth_k: np.ndarray,
               intrinsics: Intrinsics) -> "_Seen":
-        moved = motion.apply(points)
+        moved = transform_points(k_from_start, points)
         uv = project(moved, intrinsics)
         return cls(moved[:, 2], uv, sample_depth(depth_k, uv, np.inf), _grey_at(gray_k, uv))
 
@@ -161,7 +164,8 @@ def independent_motion(gray0: np.ndarray, gray_k: np.ndarray, depth0: np.ndarray
         return MotionEvidence(nothing, nothing, nothing, nothing)
     camera = robust_kabsch(backproject(uv0[fit], z0[fit], intrinsics), backproject(uv_k[fit], z_k, intrinsics),
                            params.rigid_inlier_m)
-    seen_static = _Seen.under(camera, backproject(uv0, z0, intrinsics), gray_k, depth_k, intrinsics)
+    seen_static = _Seen.under(rigid(camera.rotation, camera.translation), backproject(uv0, z0, intrinsics), gray_k,
+                              depth_k, intrinsics)
     predicted = seen_static.uv
     residual = np.linalg.norm(uv_k - predicted, axis=1).reshape(height, width)
     # The nearest surface around the predicted spot, so that a pixel-off prediction at a depth edge (the table's
@@ -445,8 +449,17 @@ def _pair_votes(points: np.ndarray, core: np.ndarray, index: np.ndarray, grey0: 
     if len(fit) < 6:
         return None
     motion = robust_kabsch(points[fit], backproject(target, z_k, intrinsics), p.object_inlier_m)
-    by_object = _Seen.under(motion, points[index], grey_k, depth_k, intrinsics)
-    by_camera = _Seen.under(pair.camera, points[index], grey_k, depth_k, intrinsics)
+    return _motion_votes(points[index], grey0, grey_k, depth_k, rigid(motion.rotation, motion.translation),
+                         rigid(pair.camera.rotation, pair.camera.translation), intrinsics, p)
+
+
+def _motion_votes(points: np.ndarray, grey0: np.ndarray, grey_k: np.ndarray, depth_k: np.ndarray,
+                  by_object_motion: np.ndarray, by_camera_motion: np.ndarray, intrinsics: Intrinsics,
+                  p: MotionSegmenterParams) -> tuple[np.ndarray, np.ndarray]:
+    """(object votes, camera votes) over a window of start pixels (`points`: lifted, `grey0`: their grey levels)
+    from frame k, where the object's motion and the camera's take them (4x4, start camera -> frame k's camera)."""
+    by_object = _Seen.under(by_object_motion, points, grey_k, depth_k, intrinsics)
+    by_camera = _Seen.under(by_camera_motion, points, grey_k, depth_k, intrinsics)
     apart = ((np.linalg.norm(by_object.uv - by_camera.uv, axis=1) > p.residual_px)
              | (np.abs(by_object.z - by_camera.z) > p.static_m)).reshape(grey0.shape)
     object_ok, camera_ok = (patch_explains(seen, grey0, p) for seen in (by_object, by_camera))
@@ -472,6 +485,8 @@ class MotionSegmenter:
 
     def __init__(self, params: MotionSegmenterParams = MotionSegmenterParams()):
         self.params = params
+        # (lead-in, what arrived) of the latest clip: its completion by the tracked motion asks again after stage 4
+        self._arrival: tuple[ClipInput, np.ndarray | None] | None = None
 
     def evidence(self, clip: ClipInput, depth: np.ndarray) -> MotionEvidence:
         """Over the compared frames (those with enough reliable flow): `moving`, start-frame pixels that move
@@ -502,16 +517,23 @@ class MotionSegmenter:
         """The region most likely the manipulated object (`chosen`), cleared of static pixels and grown to the
         whole object by its own motion (`completed`)."""
         evidence = self.evidence(clip, depth)
-        hand = None
-        if clip.hand_masks is not None and np.any(clip.hand_masks[0]):
-            hand = np.asarray(clip.hand_masks[0], dtype=bool)
-        elif clip.lead_in is not None and clip.lead_in.depth is not None:
-            hand = self.arrived(clip.lead_in)
+        hand = self.hand(clip)
         region = self.chosen(evidence, hand, depth[0], view_edge(clip.frames),
                              distance_from_camera(depth[0], clip.intrinsics))
         if not self.params.complete_object or not region.any():
             return region
         return self.completed(region, evidence, clip, depth, hand)
+
+    def hand(self, clip: ClipInput) -> np.ndarray | None:
+        """The start frame's hand: the clip's hand labels where it has them, else what arrived before the start
+        (`arrived`), else None."""
+        if clip.hand_masks is not None and np.any(clip.hand_masks[0]):
+            return np.asarray(clip.hand_masks[0], dtype=bool)
+        if clip.lead_in is not None and clip.lead_in.depth is not None:
+            if self._arrival is None or self._arrival[0] is not clip.lead_in:
+                self._arrival = (clip.lead_in, self.arrived(clip.lead_in))
+            return self._arrival[1]
+        return None
 
     def arrived(self, lead_in: ClipInput) -> np.ndarray | None:
         """Start-frame pixels whose surface was not there in an earlier frame (`lead_in`: earlier frames, then the
@@ -569,37 +591,78 @@ class MotionSegmenter:
 
         The grown region is grown again, its radius with it, until it stops growing (at most `completion_rounds`):
         an object much bigger than its moving part is reached."""
-        p = self.params
-        height, width = region.shape
-        known = (np.isfinite(depth[0]) & (depth[0] > 0)).ravel()
-        v, u = np.mgrid[0:height, 0:width]
-        points = backproject(np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64),
-                             np.where(known, depth[0].ravel(), 1.0), clip.intrinsics)
-        static = evidence.static.ravel()
         grey = {k: cv2.cvtColor(clip.frames[k], cv2.COLOR_RGB2GRAY) for k in [0, *(k for k, _ in evidence.pairs)]}
-        for _ in range(p.completion_rounds):
-            core = _core(region.ravel(), known, static, p)
-            if not core.any():
-                return region  # no depth on the region: nothing to lift, nothing to grow by
-            candidate = _candidates(points, core, known, static, hand, p)
-            # correlations are taken over whole patches: the window holds a patch around every candidate
-            window = _padded_window((candidate | core).reshape(height, width), p.completion_patch_px)
-            index = np.ravel_multi_index(np.mgrid[window].reshape(2, -1), (height, width))
-            grey0 = grey[0][window].astype(np.float32)
-            object_votes, camera_votes = np.zeros(grey0.shape), np.zeros(grey0.shape)
+        points = _lifted(depth[0], clip.intrinsics)
+
+        def votes(core: np.ndarray, index: np.ndarray, grey0: np.ndarray):
             for k, pair in evidence.pairs:
-                votes = _pair_votes(points, core, index, grey0, grey[k], depth[k], pair, clip.intrinsics, p)
-                if votes is not None:
-                    object_votes += votes[0]
-                    camera_votes += votes[1]
-            keep = np.zeros((height, width), dtype=bool)
-            keep[window] = (object_votes >= 1) & (object_votes > camera_votes)
-            keep &= candidate.reshape(height, width)
-            keep |= core.reshape(height, width)
-            grown = _touching_core(keep, core)
-            grown = grown & ~hand if hand is not None else grown
-            stopped = grown.sum() <= region.sum()
-            region = grown
-            if stopped:
-                break
-        return region
+                pair_votes = _pair_votes(points, core, index, grey0, grey[k], depth[k], pair, clip.intrinsics,
+                                         self.params)
+                if pair_votes is not None:
+                    yield pair_votes
+        return _grown(region, points, depth[0], grey[0], evidence.static.ravel(), hand, votes, self.params)
+
+    def tracked_completion(self, region: np.ndarray, clip: ClipInput, depth: np.ndarray,
+                           motions: list[tuple[int, np.ndarray, np.ndarray]]) -> np.ndarray:
+        """`region` grown as `completed` grows it, its votes cast by frames the object was tracked in: `motions`
+        holds (k, object motion, camera motion), each 4x4 from start-camera points to frame k's camera.
+
+        Before tracking the object's motion is fitted to the flow of the region's own pixels, which is lost where
+        the object moves fast or far (a bottle lifted 50-100 px between the compared frames) and is missing over
+        what did not move in the first place; the tracked motion holds over the whole clip. Static pixels are not
+        known here: they vote for the camera. At most `tracked_completion_frames` of them vote, spread evenly over
+        the list."""
+        count = min(self.params.tracked_completion_frames, len(motions))
+        if count <= 0:
+            return region
+        motions = [motions[i] for i in np.unique(np.round(np.linspace(0, len(motions) - 1, count)).astype(int))]
+        grey = {k: cv2.cvtColor(clip.frames[k], cv2.COLOR_RGB2GRAY) for k in [0, *(k for k, _, _ in motions)]}
+        points = _lifted(depth[0], clip.intrinsics)
+
+        def votes(core: np.ndarray, index: np.ndarray, grey0: np.ndarray):
+            for k, by_object, by_camera in motions:
+                yield _motion_votes(points[index], grey0, grey[k], depth[k], by_object, by_camera, clip.intrinsics,
+                                    self.params)
+        unknown = np.zeros(region.size, dtype=bool)
+        return _grown(region, points, depth[0], grey[0], unknown, self.hand(clip), votes, self.params)
+
+
+def _lifted(depth0: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """(H*W, 3) every start-frame pixel lifted by its depth (by 1 m where it has none: masked out by the callers)."""
+    height, width = depth0.shape
+    v, u = np.mgrid[0:height, 0:width]
+    known = np.isfinite(depth0) & (depth0 > 0)
+    return backproject(np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64),
+                       np.where(known, depth0, 1.0).ravel(), intrinsics)
+
+
+def _grown(region: np.ndarray, points: np.ndarray, depth0: np.ndarray, grey0: np.ndarray, static: np.ndarray,
+           hand: np.ndarray | None, votes, p: MotionSegmenterParams) -> np.ndarray:
+    """The completion's rounds (`MotionSegmenter.completed`): `votes(core, window indices, window grey levels)`
+    yields each frame's (object votes, camera votes) over the window."""
+    height, width = region.shape
+    known = (np.isfinite(depth0) & (depth0 > 0)).ravel()
+    for _ in range(p.completion_rounds):
+        core = _core(region.ravel(), known, static, p)
+        if not core.any():
+            return region  # no depth on the region: nothing to lift, nothing to grow by
+        candidate = _candidates(points, core, known, static, hand, p)
+        # correlations are taken over whole patches: the window holds a patch around every candidate
+        window = _padded_window((candidate | core).reshape(height, width), p.completion_patch_px)
+        index = np.ravel_multi_index(np.mgrid[window].reshape(2, -1), (height, width))
+        window_grey = grey0[window].astype(np.float32)
+        object_votes, camera_votes = np.zeros(window_grey.shape), np.zeros(window_grey.shape)
+        for for_object, for_camera in votes(core, index, window_grey):
+            object_votes += for_object
+            camera_votes += for_camera
+        keep = np.zeros((height, width), dtype=bool)
+        keep[window] = (object_votes >= 1) & (object_votes > camera_votes)
+        keep &= candidate.reshape(height, width)
+        keep |= core.reshape(height, width)
+        grown = _touching_core(keep, core)
+        grown = grown & ~hand if hand is not None else grown
+        stopped = grown.sum() <= region.sum()
+        region = grown
+        if stopped:
+            break
+    return region
