@@ -720,6 +720,7 @@ def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
                                                      p.predicted_mask_tolerance_m)
             _check_background(background_tracks, clip, p)
 
+    chained = None
     with _timed(timings, "rotate"):
         start_points = backproject(object_uv, object_z[0], clip.intrinsics)
         start_centroid = surface_centroid(mask, depth[0], clip)
@@ -734,10 +735,6 @@ def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
             timings["rotate"] = timings.get("rotate", 0.0) - chained.track_seconds
             positions, rotations, object_track_2d, tracked = chained.positions, chained.rotations, \
                 chained.track_2d, chained.tracked_points
-            if per_frame_masks is None:
-                mask, positions = _completed_by_tracking(clip, backends, depth, mask, chained,
-                                                         motion.start_from_camera, start_centroid)
-                object_track_2d = _projected_track(positions, motion.start_from_camera, clip.intrinsics)
         else:
             positions = np.tile(start_centroid, (clip.num_frames, 1))
             rotations = np.tile(np.eye(3), (clip.num_frames, 1, 1))
@@ -759,6 +756,12 @@ def _extract_from(clip: ClipInput, backends: Backends) -> Extraction:
                 # object).
                 positions[t] = fit.apply(start_centroid[None])[0]
             object_track_2d, tracked = mean_track(object_tracks), usable.sum(axis=1)
+
+    if chained is not None and per_frame_masks is None:
+        with _timed(timings, "segment"):  # the start region once more, by the motion it was tracked by
+            mask, positions = _completed_by_tracking(clip, backends, depth, mask, chained, motion.start_from_camera,
+                                                     start_centroid)
+            object_track_2d = _projected_track(positions, motion.start_from_camera, clip.intrinsics)
 
     return Extraction(
         clip=clip, backend_names=backends.names(), start_mask=mask, positions=positions, rotations=rotations,
