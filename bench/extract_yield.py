@@ -1,5 +1,7 @@
 """Extraction yield over fresh seeds: the share of clean clips (no injected failure) that come out of the real ingest
-path with status 'ok', per dataset and per seed, and the error types of the rest.
+path with status 'ok', per dataset and per seed, and the error types of the rest. A clean clip whose object shows
+no pixel in any frame of its action (hidden in the hand from before it moves until after) is counted apart: no
+extractor can see it, and its rejection is the right outcome.
 
 For each seed a synthetic corpus without injected failures is generated once (at the demo's sizes by default,
 448 px fisheye and 448x336 pinhole) and cached under --corpora; each configuration of bench/extract_accuracy.py
@@ -48,6 +50,10 @@ def corpus_for(seed: int, args) -> Path:
     return folder
 
 
+def share(count: int, total: int) -> str:
+    return f"{count}/{total} ({100 * count / total:.0f}%)" if total else "0/0"
+
+
 def error_line(name: str, clips: list[tuple[np.ndarray, np.ndarray]]) -> str:
     """Position and rotation errors pooled over the frames of the clips (median / p90)."""
     if not clips:
@@ -75,7 +81,9 @@ def main(argv=None) -> int:
     broken = []
     extracted: dict[str, dict] = {}  # config -> (seed, clip id) -> (position m, rotation deg) per frame
     for config_name in args.configs.split(","):
-        ok, clean = defaultdict(int), defaultdict(int)  # (dataset, seed) -> count
+        # (dataset, seed) -> count, of the clean clips whose object shows in some frame of its action
+        ok, clean = defaultdict(int), defaultdict(int)
+        hidden, hidden_ok = defaultdict(int), defaultdict(int)  # the others: no extractor can see them
         errors: dict[str, Counter] = defaultdict(Counter)
         extracted[config_name] = {}
         with tempfile.TemporaryDirectory(prefix="extract-yield-") as tmp:
@@ -89,25 +97,31 @@ def main(argv=None) -> int:
                         continue
                     broken += [f"{config_name} seed {seed} {dataset}: {message}" for message in failed_units]
                     result = evaluate(corpus, dataset, lake, recorder)
-                    ok[dataset, seed], clean[dataset, seed] = len(result["ok"]), len(result["clean"])
+                    unseen = set(result["never_in_sight"])
+                    ok[dataset, seed] = len(set(result["ok"]) - unseen)
+                    clean[dataset, seed] = len(set(result["clean"]) - unseen)
+                    hidden[dataset, seed], hidden_ok[dataset, seed] = len(unseen), len(unseen & set(result["ok"]))
                     if args.per_clip:
                         print("\n".join(f"{config_name} seed {seed} {dataset}: {line}"
                                          for line in result["clip_lines"]))
                     errors[dataset].update(result["errors"])
                     for clip_id, position, rotation in zip(result["ok"], result["position_m"], result["rotation_deg"]):
                         extracted[config_name][seed, clip_id] = (position, rotation)
-        print(f"\n### {config_name}: clean clips extracted, per seed ({', '.join(map(str, seeds))}) and in all")
-        print("| dataset | " + " | ".join(f"seed {s}" for s in seeds) + " | all | failures |")
-        print("|---|" + "---|" * (len(seeds) + 2))
+        print(f"\n### {config_name}: clean clips in sight extracted, per seed ({', '.join(map(str, seeds))}) and in "
+              f"all; the clean clips whose object shows no pixel over its action, apart")
+        print("| dataset | " + " | ".join(f"seed {s}" for s in seeds) + " | in sight | failures (all clean) | "
+              "never in sight (extracted) | all clean |")
+        print("|---|" + "---|" * (len(seeds) + 4))
         for dataset in datasets + ["overall"]:
             keys = [k for k in clean if dataset in ("overall", k[0])]
             total_ok, total = sum(ok[k] for k in keys), sum(clean[k] for k in keys)
             cells = [f"{sum(ok[k] for k in keys if k[1] == s)}/{sum(clean[k] for k in keys if k[1] == s)}"
                      for s in seeds]
             failures = (sum(errors.values(), Counter()) if dataset == "overall" else errors[dataset])
-            share = f"{total_ok}/{total} ({100 * total_ok / total:.0f}%)" if total else "0/0"
-            print(f"| {dataset} | " + " | ".join(cells) + f" | {share} | "
-                  + (", ".join(f"{name} {count}" for name, count in failures.most_common()) or "-") + " |")
+            unseen, unseen_ok = sum(hidden[k] for k in keys), sum(hidden_ok[k] for k in keys)
+            print(f"| {dataset} | " + " | ".join(cells) + f" | {share(total_ok, total)} | "
+                  + (", ".join(f"{name} {count}" for name, count in failures.most_common()) or "-")
+                  + f" | {unseen} ({unseen_ok}) | {share(total_ok + unseen_ok, total + unseen)} |")
         print(error_line("extracted clips", list(extracted[config_name].values())))
     if len(extracted) > 1:  # configs that extract more clips are compared on the clips they all extract as well
         common = set.intersection(*(set(clips) for clips in extracted.values()))

@@ -50,7 +50,7 @@ SMOKE = {
          r"^  speed nymeria: 1 clips in"]),
     "extract_yield.py": (
         ["--seeds", "5", "--datasets", "nymeria", "--clips", "1", "--fisheye-size", "160", "--configs", "slam"],
-        [r"^\| nymeria \| 1/1 \| 1/1 \(100%\) \| - \|$", rf"^extracted clips: position {NUMBER} / {NUMBER} mm"]),
+        [r"^\| nymeria \| 1/1 \| 1/1 \(100%\) \| - \| 0 \(0\) \| 1/1 \(100%\) \|$", rf"^extracted clips: position {NUMBER} / {NUMBER} mm"]),
     "extract_speed.py": (
         ["--clips", "1", "--frames", "8", "--size", "120x160"],
         [rf"^total +{NUMBER} +{NUMBER} +{NUMBER}$",

@@ -137,6 +137,32 @@ def test_the_hand_that_hides_the_object_carries_it_across_the_gap():
     assert np.abs(position[carried] - position[8]).max() < 0.004, position.round(4)
 
 
+def test_a_sliver_between_the_fingers_is_carried_by_the_hand_that_hides_it():
+    """The held box shows only 16 pixels until the hand covers it, fewer than a surface needs (SurfaceBridgeParams
+    .min_points): its tracked start points, not its surface, tell that the hand hides it, so the hand carries it
+    instead of the clip failing."""
+    toy = make_clip(num_frames=20, size=(240, 320), seed=1, held_by_hand=True)
+    masks = toy.clip.masks.copy()
+    for k in range(9):
+        ys, xs = np.nonzero(masks[k])
+        nearest = np.argsort((ys - ys.mean()) ** 2 + (xs - xs.mean()) ** 2)[:16]
+        masks[k] = False
+        masks[k][ys[nearest], xs[nearest]] = True
+    assert SurfaceBridgeParams().min_points > 16 >= PipelineParams().min_mask_pixels
+    slam = build_backends(ExtractConfig(camera_motion="slam"))
+    extraction = extract(dataclasses.replace(toy.clip, masks=masks), slam)
+    start = toy.clip.num_frames - extraction.clip.num_frames
+    carried = np.nonzero(extraction.tracked_points == 0)[0]
+    assert start == 2 and carried.tolist() == list(range(1, 12)), (start, extraction.tracked_points)
+    truth = toy.start_rotations[start:]
+    rotation = np.array([rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, truth)])
+    position = np.linalg.norm(extraction.positions - toy.start_positions[start:], axis=1)
+    # measured: 1.2-5.3 degrees; the position keeps the sliver's offset from the whole box's centroid (32 mm) to
+    # within 5 mm
+    assert rotation[carried].max() < 7.0, rotation.round(2)
+    assert np.abs(position[carried] - position[0]).max() < 0.007, position.round(4)
+
+
 def test_the_hand_carries_only_a_gap_that_would_fail_the_clip():
     """A gap the clip survives without the hand (here: `max_gap_frames` longer than it) keeps the fits of the
     object's own points and the interpolation between them: the hand's turn, acting over the distance between hand

@@ -64,6 +64,14 @@ def test_an_object_invisible_at_the_start_has_no_material_point():
     assert np.isnan(trajectory_errors(gt, np.zeros((2, 3)), [[0, 0, 0, 1]] * 2)["position_m"]).all()
 
 
+def test_an_object_shows_where_any_pixel_of_it_is_in_sight():
+    frames, poses = _rows()
+    poses[2 * 7]["visible_pixels"] = 0  # the mug hidden at frame 7
+    truth = VideoTruth.from_tables(frames, poses)
+    assert truth.shows("mug", [6, 7]) and not truth.shows("mug", [7])
+    assert not truth.shows("bowl", range(10))
+
+
 def test_rotation_ratio_reads_an_under_estimated_turn():
     from scipy.spatial.transform import Rotation
 

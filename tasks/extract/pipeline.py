@@ -429,17 +429,16 @@ def _surface_bridge(surface_at: Callable[[int], Surface], sources: tuple[int, ..
     return None
 
 
-def _hidden_by_hand(frames: _ChainFrames, start_surface: Surface, motion: np.ndarray, fitted: np.ndarray,
+def _hidden_by_hand(frames: _ChainFrames, start_points: np.ndarray, motion: np.ndarray, fitted: np.ndarray,
                     centre: np.ndarray, last_good: int, t: int) -> bool:
-    """Whether the hand hides most of the object at frame t: most of its start surface, moved to where the object
-    would be if held still or moving on at its last fitted velocity since last_good, projects onto frame t's hand
-    pixels. (A tray that turned its seen face away is not hidden by the hand, and the hand's turn would not carry
-    it: its surface lands on itself.)"""
-    if not len(start_surface.points):
-        return False
+    """Whether the hand hides most of the object at frame t: most of its tracked start points, moved to where the
+    object would be if held still or moving on at its last fitted velocity since last_good, project onto frame t's
+    hand pixels. (A tray that turned its seen face away is not hidden by the hand, and the hand's turn would not
+    carry it: its points land on itself.) The points, not the start surface: a sliver in sight between the fingers
+    has too few pixels for a surface, and is the object the hand hides most of."""
     hands = frames.clip.hand_masks[t]
     for step in (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t)):
-        uv, _ = _pixels_in_frame(start_surface.points, step @ motion[last_good], frames.start_from_camera[t],
+        uv, _ = _pixels_in_frame(start_points, step @ motion[last_good], frames.start_from_camera[t],
                                 frames.clip.intrinsics, hands.shape)
         if len(uv) and hands[uv[:, 1], uv[:, 0]].mean() > 0.5:
             return True
@@ -544,6 +543,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     photometric = PhotometricRefiner(clip, depth, masks[0], start_from_camera, settings) \
         if settings.enabled and (settings.predicted_masks or not predicted) else None
     current = _point_set(frames, tracker, 0, object_uv, timings, object_tracks, object_z)
+    start_points = current.seed_points
     seeded_count = len(object_uv)
     last_good = 0
     # the hand carries the object only across a gap that would otherwise fail the clip: a short gap is interpolated
@@ -562,7 +562,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                 predict(t, motion[last_good])
             result = _surface_bridge(surface_at, (0, last_good), motion, fitted, start_centroid, last_good, t,
                                      surface_bridge)
-            if result is None and carrying and _hidden_by_hand(frames, surface_at(0), motion, fitted,
+            if result is None and carrying and _hidden_by_hand(frames, start_points, motion, fitted,
                                                                  start_centroid, last_good, t):
                 hand = _carrying_hand(fitted_hand, frames, motion, fitted, start_centroid, last_good, surface_bridge)
                 result = _surface_bridge(hand, (anchor, last_good), motion, fitted, start_centroid, last_good, t,

@@ -76,6 +76,10 @@ class VideoTruth:
             pix[key] = int(r.get("visible_pixels") or 0)
         return cls(cams, objs, cents, pix)
 
+    def shows(self, obj: str, frame_indices) -> bool:
+        """Whether any pixel of object `obj` is in sight in any of the frames."""
+        return any(self.visible_pixels.get((obj, int(k)), 0) > 0 for k in frame_indices)
+
     def reexpress(self, obj: str, frame_indices) -> Reexpressed:
         """GT of object `obj` over the given video frames, in the camera of frame_indices[0]."""
         idx = np.asarray(frame_indices, dtype=int)
@@ -139,6 +143,14 @@ class CorpusTruth:
         """A GT action with no injected failure (DESIGN.md: the accuracy figures are over clean actions)."""
         action = self.actions.get(clip_id)
         return action is not None and not action["failures"]
+
+    def in_sight(self, clip_id: str) -> bool:
+        """Whether any pixel of the clip's object shows in any frame of its GT action (an egg the hand closed over
+        before it moved, kept hidden until it is put down, shows none: no extractor can see it, and rejecting it is
+        the right outcome)."""
+        action = self.actions[clip_id]
+        return self._video(action["video_id"]).shows(action["object"],
+                                                     range(action["start_frame"], action["end_frame"] + 1))
 
     def _video(self, video_id: str) -> VideoTruth:
         if video_id not in self._truths:
