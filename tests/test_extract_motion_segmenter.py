@@ -209,6 +209,45 @@ def test_the_footprint_decides_which_moving_region_is_the_object():
     assert not (mask & ~elsewhere).any() and _iou(mask, elsewhere) > 0.95
 
 
+def _footprints_only(pairs, vacated):
+    """The segmenter's choice (without completion) over footprints alone, per compared frame (vacated, static)."""
+    empty = np.zeros_like(vacated)
+    segmenter = MotionSegmenter(MotionSegmenterParams(complete_object=False))
+    segmenter.evidence = lambda clip, depth: MotionEvidence(
+        empty, empty, vacated, empty, pairs=tuple((k, MotionEvidence(empty, empty, v, s)) for k, (v, s) in pairs))
+    return segmenter.segment(_stub_clip(None), np.full((2, 120, 160), 0.6, np.float32))
+
+
+def test_of_footprints_no_moving_region_touches_the_central_one_wins():
+    """Nothing moving: of two footprints about as big, the one nearer the image centre (the egocentric framing, as
+    the centre rule weighs moving regions), not the few pixels bigger one at the bottom (where the arm was)."""
+    central, low = np.zeros((120, 160), bool), np.zeros((120, 160), bool)
+    central[50:60, 70:80] = True  # 100 px at the centre
+    low[100:110, 20:31] = True  # 110 px near the bottom-left corner
+    mask = _footprints_only([(5, (central | low, np.zeros_like(low)))] * 2, central | low)
+    assert not (mask & ~central).any() and _iou(mask, central) > 0.95  # (the opening rounds the corners off)
+
+
+def test_a_footprint_vacated_only_once_its_object_was_taken_beats_the_reaching_hand():
+    """The window opens while the hand reaches for the object: the hand's footprint (big, central) is vacated in
+    every compared frame; the object's, out of the hand's reach, rests in the first ones and is vacated in the
+    later: it is the object. A footprint that rests first within the completion's reach of the region found is the
+    rest of that object, which keeps its region."""
+    hand, taken = np.zeros((120, 160), bool), np.zeros((120, 160), bool)
+    hand[55:85, 65:105] = True  # 1200 px
+    taken[10:20, 10:22] = True  # 120 px, top left
+    pairs = [(4, (hand, taken)), (8, (hand, taken)), (12, (hand | taken, np.zeros_like(hand))),
+             (16, (hand | taken, np.zeros_like(hand)))]
+    mask = _footprints_only(pairs, hand | taken)
+    assert not (mask & ~taken).any() and _iou(mask, taken) > 0.95
+    near = np.zeros_like(taken)
+    near[45:52, 80:90] = True  # 70 px, 3 px above the hand's footprint: the completion reaches it from there
+    pairs = [(k, (hand | (taken & (k > 8)), taken | near if k <= 8 else np.zeros_like(hand))) for k in (4, 8, 12, 16)]
+    pairs = [(k, (v | (near & (k > 8)), s)) for k, (v, s) in pairs]
+    mask = _footprints_only(pairs, hand | taken | near)
+    assert not (mask & ~hand).any() and _iou(mask, hand) > 0.95
+
+
 def test_start_mask_segmenters_bridge_a_full_occlusion_with_predicted_masks():
     """The plate hides the box completely over frames 5-7: every point tracked from the motion segmenter's start
     mask is lost. Masks predicted from the fitted motion (the moved start surface where the depth agrees) let the

@@ -304,12 +304,20 @@ def _hand_adjacent(labels: np.ndarray, stats: np.ndarray, at_edge: np.ndarray, h
     return best
 
 
+def _centre_weights(centroids: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(count,) 1 / (1 + (2 d)^2) per component, d its centroid's distance from the image centre over the half
+    diagonal. Egocentric framing: the manipulated object sits near the centre; a big region at the border is more
+    likely the other hand or a passer-by."""
+    height, width = shape
+    centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
+    return 1.0 / (1.0 + (2.0 * np.linalg.norm(centroids - centre, axis=1) / half_diagonal) ** 2)
+
+
 def _central(labels: np.ndarray, count: int, stats: np.ndarray, centroids: np.ndarray, at_edge: np.ndarray,
              depth0: np.ndarray, p: MotionSegmenterParams) -> int:
     """The label of the best component by the centre rule (`border_discount`, `depth_scale_m`), 0 if none is big
     enough."""
-    height, width = labels.shape
-    centre, half_diagonal = np.array([(width - 1) / 2, (height - 1) / 2]), np.hypot(width, height) / 2
+    centred = _centre_weights(centroids, labels.shape)
     eligible = [label for label in range(1, count) if stats[label, cv2.CC_STAT_AREA] >= p.min_component_px]
     z0 = _known_depth(depth0)
     median_z = {}
@@ -322,11 +330,7 @@ def _central(labels: np.ndarray, count: int, stats: np.ndarray, centroids: np.nd
     nearest_z = min(inside or median_z.values(), default=np.inf)
     best, best_score = 0, 0.0
     for label in eligible:
-        area = stats[label, cv2.CC_STAT_AREA]
-        # Egocentric framing: the manipulated object sits near the centre; a big region at the border is
-        # more likely the other hand or a passer-by.
-        distance = np.linalg.norm(centroids[label] - centre) / half_diagonal
-        score = area / (1.0 + (2.0 * distance) ** 2)
+        score = stats[label, cv2.CC_STAT_AREA] * centred[label]
         if at_edge[label]:
             score *= p.border_discount  # an arm entering the view, the room swept in at the image's edge
         if label in median_z and np.isfinite(nearest_z):
@@ -362,14 +366,37 @@ def moving_component(moving: np.ndarray, hand: np.ndarray | None, depth0: np.nda
     return labels == best if best else np.zeros_like(moving, dtype=bool)
 
 
+def _taken_later(labels: np.ndarray, footprints: list[int],
+                 pairs: tuple[tuple[int, MotionEvidence], ...]) -> list[int]:
+    """The footprints at rest in an earlier compared frame that are vacated in a later one (most of their pixels
+    static, then vacated): an object rests until its action starts, while what is vacated from the first compared
+    frame on was moving all along (the hand reaching for it)."""
+    later = []
+    for k in footprints:
+        pixels = labels == k
+        rested = False
+        for _, pair in pairs:
+            if rested and pair.vacated[pixels].mean() > 0.5:
+                later.append(k)
+                break
+            rested = rested or pair.static[pixels].mean() > 0.5
+    return later
+
+
 def with_footprint(mask: np.ndarray, vacated: np.ndarray, moving: np.ndarray, edge: np.ndarray,
-                   p: MotionSegmenterParams) -> np.ndarray:
+                   p: MotionSegmenterParams, pairs: tuple[tuple[int, MotionEvidence], ...] = ()) -> np.ndarray:
     """The moving component `mask` judged by the footprints in `vacated` (uint8), the surest evidence: the mask
     joined by the footprint it overlaps (flow covers the whole object), or that footprint alone when the mask is
-    mostly something else, or the biggest footprint when it overlaps none; the mask when there is no footprint.
-    A footprint joined to the edge of the view by what moves (`moving`, uint8) is where the arm was, reaching in
-    from beyond: it counts only when nothing else moved."""
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(vacated, connectivity=8)
+    mostly something else, or, when it overlaps none, the footprint of most pixels weighted as the centre rule
+    weighs them; the mask when there is no footprint. A footprint joined to the edge of the view by what moves
+    (`moving`, uint8) is where the arm was, reaching in from beyond: it counts only when nothing else moved.
+
+    The window can open while the hand still reaches for the object (the hand in view at rest before): then the
+    region found moved from the first compared frame on, while the object's footprint, at rest in the compared
+    frames (`pairs`) before its action starts, is vacated only in later ones (`_taken_later`). Where such a
+    footprint lies out of the completion's reach of the region (`completion_extent` times its radius) and no part
+    of the region rested so, the region is the hand, and that footprint the object."""
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(vacated, connectivity=8)
     areas = stats[:, cv2.CC_STAT_AREA]
     footprints = [k for k in range(1, count) if areas[k] >= p.min_vacated_px]
     if p.border_discount < 1 and footprints:
@@ -381,11 +408,23 @@ def with_footprint(mask: np.ndarray, vacated: np.ndarray, moving: np.ndarray, ed
         return mask
     touching = np.intersect1d(np.unique(labels[mask]), footprints)
     footprint = np.isin(labels, touching)
+    centred = _centre_weights(centroids, labels.shape)
     if len(touching) and mask.sum() <= p.max_moving_per_vacated * footprint.sum():
-        return mask | footprint
-    if len(touching):
-        return footprint  # the moving component is mostly something else (the arm, a flow halo)
-    return labels == max(footprints, key=lambda k: areas[k])
+        region = mask | footprint
+    elif len(touching):
+        region = footprint  # the moving component is mostly something else (the arm, a flow halo)
+    else:
+        region = labels == max(footprints, key=lambda k: areas[k] * centred[k])  # by the centre rule's weight
+    later = _taken_later(labels, footprints, pairs)
+    if not later or any(region[labels == k].any() for k in later):
+        return region  # it rested, then left: the object
+    reach = p.completion_extent * np.sqrt(region.sum() / np.pi)
+    outside = cv2.distanceTransform((~region).astype(np.uint8), cv2.DIST_L2, 5)
+    if any(outside[labels == k].min() <= reach for k in later):
+        return region  # a footprint the completion reaches from the region: the rest of the object
+    # the region moved from the first compared frame on, while an object out of its reach rested, then left: the
+    # region is the hand reaching for it
+    return labels == max(later, key=lambda k: areas[k] * centred[k])
 
 
 def patch_explains(seen: _Seen, grey0: np.ndarray, p: MotionSegmenterParams) -> np.ndarray:
@@ -571,7 +610,7 @@ class MotionSegmenter:
         moving = _cleaned(moving, hand, p.opening_px, p)
         vacated = _cleaned(evidence.vacated, hand, 1, p, close=False)  # footprints of small objects are small
         return with_footprint(moving_component(moving, hand, depth0, evidence.static, edge, p), vacated, moving, edge,
-                              p)
+                              p, evidence.pairs)
 
     def completed(self, region: np.ndarray, evidence: MotionEvidence, clip: ClipInput, depth: np.ndarray,
                   hand: np.ndarray | None) -> np.ndarray:
