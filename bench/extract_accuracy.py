@@ -261,11 +261,12 @@ def evaluate(corpus: Path, dataset: str, lake: Lake, recorder: Recorder) -> dict
             continue
         action = truth.actions[row["clip_id"]]
         out["clean"].append(row["clip_id"])
-        if not truth.in_sight(row["clip_id"]):
+        in_sight = truth.in_sight(row["clip_id"])
+        if not in_sight:
             out["never_in_sight"].append(row["clip_id"])
         if row["status"] != "ok":
             errors[row["error"].split(":")[0]] += 1
-            hidden = "" if truth.in_sight(row["clip_id"]) else " (never in sight)"
+            hidden = "" if in_sight else " (never in sight)"
             out["clip_lines"].append(f"{row['clip_id'][:8]} {action['object']:<12} failed{hidden}  "
                                      f"{row['error'][:90]}")
             continue
