@@ -8,6 +8,7 @@ from tasks.extract import ClipInput, ExtractConfig, build_backends, extract, fai
 from tasks.errors import (BackendError, EmptyMaskError, ExtractionError, MissingInputError,
                                   TooFewTrackedPointsError)
 from tasks.extract.backends import PipelineParams
+from tasks.extract.track import Tracks
 from tasks.geometry import rotation_angle_deg
 from toy_scene import make_clip
 
@@ -66,6 +67,35 @@ def test_tracks_2d_follow_the_object_not_the_background(moving_object_clip, defa
         np.linalg.norm(object_step, axis=1) * np.linalg.norm(background_step, axis=1) + 1e-12)
     assert np.mean(cosine) < 0.7  # BGTS of a really manipulated object stays under the paper's threshold
     assert np.linalg.norm(default_extraction.object_track_2d[-1] - default_extraction.object_track_2d[0]) > 20
+
+
+class _SlidingTracker:
+    """KLT, except that about 65 % of each point set's tracks (chosen at random, so that no turn of the object
+    explains them) slide `slide_px` to the right together from the set's sixth frame on, as tracks slide along a
+    knife's uniform blade in a fast turn and still pass the forward-backward check."""
+
+    name = "klt"
+
+    def __init__(self, inner, slide_px: float):
+        self.inner, self.slide_px = inner, slide_px
+
+    def track(self, frames, points):
+        tracks = self.inner.track(frames, points)
+        uv = tracks.uv.copy()
+        slid = np.random.default_rng(len(points)).random(len(points)) < 0.65
+        uv[6:, slid, 0] += self.slide_px
+        return Tracks(uv, tracks.visible)
+
+
+def test_tracks_that_slid_together_do_not_move_the_object_though_they_outnumber_the_right_ones(moving_object_clip):
+    # 12 px is about 2 cm on the box: alone, the largest consensus (the slid tracks) moved it 23 mm in median and
+    # 44 mm at worst; the right tracks' consensus moves as the object did the frames before
+    backends = build_backends(ExtractConfig(camera_motion="slam"))
+    extraction = extract(moving_object_clip.clip,
+                         dataclasses.replace(backends, tracker=_SlidingTracker(backends.tracker, 12.0)))
+    position, rotation = _errors(extraction, moving_object_clip)
+    assert np.median(position) < 0.002 and position.max() < 0.003, position
+    assert rotation.max() < 3.0, rotation
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 import numpy as np
 
-from tasks.extract.rotate import kabsch, robust_kabsch
+from tasks.extract.rotate import kabsch, robust_kabsch, second_consensus
 from tasks.geometry import quaternion_xyzw, rotation_angle_deg, rotation_from_axis_angle
 
 
@@ -39,6 +39,25 @@ def test_robust_kabsch_ignores_twenty_percent_outliers():
     assert rotation_angle_deg(fit.rotation.T @ rotation) < 0.5
     assert np.linalg.norm(fit.translation - translation) < 0.002
     assert fit.inliers[outliers].mean() < 0.1
+
+
+def test_the_points_a_fit_rejects_make_a_second_consensus_where_they_moved_together():
+    """Two thirds of the tracks slid 2 cm together (along a knife's blade): the largest consensus is theirs, and the
+    right third agrees on the true motion among themselves; random outliers agree on none."""
+    rng = np.random.default_rng(4)
+    source, rotation, translation, target = _known_motion(rng, count=90)
+    slid = np.arange(90) < 60
+    target[slid] += np.array([0.02, 0.0, 0.0])
+    fit = robust_kabsch(source, target, inlier_distance_m=0.005)
+    assert fit.inliers[slid].all() and not fit.inliers[~slid].any()
+    other = second_consensus(source, target, fit, inlier_distance_m=0.005, min_inliers=20)
+    assert np.array_equal(other.inliers, ~slid)
+    assert rotation_angle_deg(other.rotation.T @ rotation) < 0.1
+    assert np.linalg.norm(other.translation - translation) < 1e-6
+
+    target[~slid] += rng.uniform(-0.1, 0.1, size=(30, 3))
+    fit = robust_kabsch(source, target, inlier_distance_m=0.005)
+    assert second_consensus(source, target, fit, inlier_distance_m=0.005, min_inliers=20) is None
 
 
 def test_quaternion_matches_axis_angle_and_is_identity_at_rest():

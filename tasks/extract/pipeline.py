@@ -21,7 +21,7 @@ from tasks.extract.action import Bounds, trim_clip
 from tasks.extract.backends import Backends, PipelineParams
 from tasks.extract.clip import ClipInput
 from tasks.extract.photometric import PhotometricRefiner
-from tasks.extract.rotate import robust_kabsch
+from tasks.extract.rotate import RobustFit, robust_kabsch, second_consensus
 from tasks.extract.segment import disk
 from tasks.extract.surface import (Surface, SurfaceBridgeParams, SurfaceRefiner, bridge_by_surface, hand_surface,
                                    object_surface)
@@ -351,24 +351,45 @@ class _TrackedFit:
 
 
 def _rigid_fit(frames: _ChainFrames, seed_points: np.ndarray, uv: np.ndarray, z: np.ndarray, t: int,
-               p: PipelineParams) -> _TrackedFit | None:
-    """Rigid fit seed -> frame t of the given correspondences, or None when too few are explained."""
+               p: PipelineParams, expected: np.ndarray | None = None) -> _TrackedFit | None:
+    """Rigid fit seed -> frame t of the given correspondences, or None when too few are explained. `expected`: the
+    step seed -> t (start-camera coordinates) at the object's last fitted velocity; where the correspondences split
+    into two rigid groups, the one moving more as expected wins (`_as_expected`)."""
+    needed = max(p.min_object_points, p.min_inlier_fraction * len(uv))
     if len(uv) < p.min_object_points:
         return None
     current = frames.start_points(t, uv, z)
     result = robust_kabsch(seed_points, current, p.rotation_inlier_m, seed=t)
-    if result.inliers.sum() < max(p.min_object_points, p.min_inlier_fraction * len(uv)):
+    if result.inliers.sum() < needed:
         return None
+    if expected is not None:
+        result = _as_expected(seed_points, current, result, expected, p, needed, t)
     return _TrackedFit(result.rotation, result.translation, result.inliers, seed_points[result.inliers],
                        current[result.inliers])
 
 
-def _follow(frames: _ChainFrames, points: _PointSet, t: int, p: PipelineParams):
+def _as_expected(seed_points: np.ndarray, current: np.ndarray, fit: RobustFit, expected: np.ndarray,
+                 p: PipelineParams, needed: float, t: int) -> RobustFit:
+    """Of the largest consensus `fit` and the one its rejected points make (a fit itself: at least `needed`), the one
+    that moves the seed points nearer to where the expected step puts them. Tracks that slid together along a thin
+    or uniform object (a knife's blade in a fast hand turn) are rigid among themselves and can outnumber the right
+    ones; the object does not change its velocity from one frame to the next by the length of such a slide."""
+    other = second_consensus(seed_points, current, fit, p.rotation_inlier_m, needed, seed=t)
+    if other is None:
+        return fit
+    where = transform_points(expected, seed_points)
+    def off(f: RobustFit) -> float:
+        return float(np.linalg.norm(f.apply(seed_points) - where, axis=1).mean())
+    return other if off(other) < off(fit) else fit
+
+
+def _follow(frames: _ChainFrames, points: _PointSet, t: int, p: PipelineParams, expected: np.ndarray | None):
     """(the fit of the point set's seed frame -> frame t or None, the points it used); the points the fit rejects
-    are marked drifted, out of later fits."""
+    are marked drifted, out of later fits. `expected`: the step seed frame -> t at the object's last fitted
+    velocity (`_rigid_fit`)."""
     k = t - points.start
     used = points.usable[k] & ~points.drifted
-    result = _rigid_fit(frames, points.seed_points[used], points.uv[k, used], points.z[k, used], t, p)
+    result = _rigid_fit(frames, points.seed_points[used], points.uv[k, used], points.z[k, used], t, p, expected)
     if result is not None:
         points.drifted[np.nonzero(used)[0][~result.inliers]] = True
     return result, int(used.sum())
@@ -495,6 +516,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     through the camera motion), so the object's motion is M(t) = F_{s->t} M(s). When the set falls under
     `reseed_fraction` of its seeding size, a new set is sampled from frame t's mask and continues the chain; a point
     leaving frame t's mask (by `mask_slack_px`) counts as lost, since it went onto the hand that covers the object.
+    Where the points on the clip's own masks split into two rigid groups, the group moving as the object last did
+    wins, not the larger (`_as_expected`).
     When no fit is possible (the hand hides the object, every track is lost), each following frame is bridged
     directly to the last fitted frame: points sampled on that frame's mask, tracked over the two frames; failing
     that, by the object's visible surface registered onto the start frame's or the last fitted frame's
@@ -551,7 +574,11 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     carrying = False
     t = 1
     while t < num_frames:
-        result, kept = _follow(frames, current, t, p)
+        # with the clip's own masks every followed point lies on the object, so two rigid groups among them are
+        # right and wrong tracks of it; with predicted ones the other group is as likely the hand that holds it
+        expected = None if predicted else (_velocity_guess(motion, fitted, start_centroid, last_good, t)
+                                           @ motion[last_good] @ np.linalg.inv(motion[current.start]))
+        result, kept = _follow(frames, current, t, p, expected)
         base = current.start
         if result is None:
             # kept 0: the chain re-seeds on a bridged frame

@@ -67,3 +67,19 @@ def robust_kabsch(source: np.ndarray, target: np.ndarray, inlier_distance_m: flo
     else:
         rotation, translation = kabsch(source[best], target[best])
     return RobustFit(rotation, translation, best)
+
+
+def second_consensus(source: np.ndarray, target: np.ndarray, fit: RobustFit, inlier_distance_m: float,
+                     min_inliers: float, seed: int = 0) -> RobustFit | None:
+    """The rigid fit that the correspondences `fit` rejected make among themselves (its inliers over all of them),
+    or None where they are too few or agree on no motion (under `min_inliers` inliers): a group of tracks that went
+    wrong together (slid along a thin or uniform object) is rigid in itself, and can outnumber the right ones."""
+    rest = np.nonzero(~fit.inliers)[0]
+    if len(rest) < max(3, min_inliers):
+        return None
+    other = robust_kabsch(source[rest], target[rest], inlier_distance_m, seed=seed)
+    if other.inliers.sum() < min_inliers:
+        return None
+    inliers = np.zeros(len(source), dtype=bool)
+    inliers[rest[other.inliers]] = True
+    return RobustFit(other.rotation, other.translation, inliers)
