@@ -93,6 +93,8 @@ CONFIGS = {
                              pipeline=PipelineParams(max_first_sight_fraction=0.0)),
     # `auto` before the hand that hides the object carried it across the gap (docs/extraction.md, `surface_bridge`)
     "no-carry": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(hand_carry=False)),
+    # `auto` before session 30: the hand carries only where it hides most of the object, not its sliver beside it
+    "carry-under": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(held_within_m=0.0)),
     # more frames bridged by the surface, worse ones among them (docs/extraction.md, `surface_bridge`)
     "bridge-loose": ExtractConfig(camera_motion="auto", surface_bridge=SurfaceBridgeParams(min_fitness=0.3)),
     # the tracking of session 7: 15 px KLT windows, object points as dense as the 800-point cap allows

@@ -137,10 +137,11 @@ def test_the_hand_that_hides_the_object_carries_it_across_the_gap():
     assert np.abs(position[carried] - position[8]).max() < 0.004, position.round(4)
 
 
-def test_a_sliver_between_the_fingers_is_carried_by_the_hand_that_hides_it():
-    """The held box shows only 16 pixels until the hand covers it, fewer than a surface needs (SurfaceBridgeParams
-    .min_points): its tracked start points, not its surface, tell that the hand hides it, so the hand carries it
-    instead of the clip failing."""
+def test_a_sliver_beside_the_fingers_is_carried_by_the_hand_that_holds_it():
+    """The held box shows only 16 pixels beside the hand until the hand covers it, fewer than a surface needs
+    (SurfaceBridgeParams.min_points): its tracked start points, not its surface, tell that it is in the hand (within
+    `held_within_m` of the hand's pixels), so the hand carries it from the clip's first frame on instead of the clip
+    failing. (Under the hand's pixels only, it was carried from frame 2 on, where the hand covers it.)"""
     toy = make_clip(num_frames=20, size=(240, 320), seed=1, held_by_hand=True)
     masks = toy.clip.masks.copy()
     for k in range(9):
@@ -153,12 +154,12 @@ def test_a_sliver_between_the_fingers_is_carried_by_the_hand_that_hides_it():
     extraction = extract(dataclasses.replace(toy.clip, masks=masks), slam)
     start = toy.clip.num_frames - extraction.clip.num_frames
     carried = np.nonzero(extraction.tracked_points == 0)[0]
-    assert start == 2 and carried.tolist() == list(range(1, 12)), (start, extraction.tracked_points)
+    assert start == 0 and carried.tolist() == list(range(1, 13)), (start, extraction.tracked_points)
     truth = toy.start_rotations[start:]
     rotation = np.array([rotation_angle_deg(e.T @ g) for e, g in zip(extraction.rotations, truth)])
     position = np.linalg.norm(extraction.positions - toy.start_positions[start:], axis=1)
-    # measured: 1.2-5.3 degrees; the position keeps the sliver's offset from the whole box's centroid (32 mm) to
-    # within 5 mm
+    # measured: 0.1-4.6 degrees; the position keeps the sliver's offset from the whole box's centroid (26 mm) to
+    # within 3 mm
     assert rotation[carried].max() < 7.0, rotation.round(2)
     assert np.abs(position[carried] - position[0]).max() < 0.007, position.round(4)
 

@@ -450,18 +450,23 @@ def _surface_bridge(surface_at: Callable[[int], Surface], sources: tuple[int, ..
     return None
 
 
-def _hidden_by_hand(frames: _ChainFrames, start_points: np.ndarray, motion: np.ndarray, fitted: np.ndarray,
-                    centre: np.ndarray, last_good: int, t: int) -> bool:
-    """Whether the hand hides most of the object at frame t: most of its tracked start points, moved to where the
-    object would be if held still or moving on at its last fitted velocity since last_good, project onto frame t's
-    hand pixels. (A tray that turned its seen face away is not hidden by the hand, and the hand's turn would not
-    carry it: its points land on itself.) The points, not the start surface: a sliver in sight between the fingers
-    has too few pixels for a surface, and is the object the hand hides most of."""
+def _in_hand(frames: _ChainFrames, start_points: np.ndarray, motion: np.ndarray, fitted: np.ndarray,
+             centre: np.ndarray, last_good: int, t: int, within_m: float) -> bool:
+    """Whether the object is in the hand at frame t: most of its tracked start points, moved to where the object
+    would be if held still or moving on at its last fitted velocity since last_good, project onto frame t's hand
+    pixels or within `within_m` of them (at the points' depth). The hand hides most of what it holds, and the sliver
+    still in sight lies between or beside the fingers. (A tray that turned its seen face away is not in the hand,
+    and the hand's turn would not carry it: its points land on itself.) The points, not the start surface: a sliver
+    in sight has too few pixels for a surface."""
     hands = frames.clip.hand_masks[t]
     for step in (np.eye(4), _velocity_guess(motion, fitted, centre, last_good, t)):
-        uv, _ = _pixels_in_frame(start_points, step @ motion[last_good], frames.start_from_camera[t],
-                                frames.clip.intrinsics, hands.shape)
-        if len(uv) and hands[uv[:, 1], uv[:, 0]].mean() > 0.5:
+        uv, z = _pixels_in_frame(start_points, step @ motion[last_good], frames.start_from_camera[t],
+                                 frames.clip.intrinsics, hands.shape)
+        if not len(uv):
+            continue
+        reach = int(np.ceil(frames.clip.intrinsics.fx * within_m / np.median(z)))
+        near = cv2.dilate(hands.astype(np.uint8), disk(reach)) > 0 if reach > 0 else hands
+        if near[uv[:, 1], uv[:, 0]].mean() > 0.5:
             return True
     return False
 
@@ -524,7 +529,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     (`surface_bridge`; with predicted masks, frame t's is predicted where the object would be held still). The
     frames still without a fit are interpolated (position linear, rotation slerp) and a trailing gap holds the last
     pose. A gap longer than `max_gap_frames` is fitted again with one more fallback:
-    where the hand hides most of the object, the hand that carries it; the clip fails only when that gap stays too
+    where the object is in the hand (`_in_hand`), the hand that carries it; the clip fails only when that gap stays too
     long. The material point convention is unchanged: position(t) is the start surface centroid moved by M(t)."""
     p, tracker, num_frames = backends.config.pipeline, backends.tracker, clip.num_frames
     predicted = isinstance(masks, _PredictedMasks)
@@ -552,7 +557,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         """Frame k's predicted mask from the object motion `fit`."""
         masks.set(k, fit)
         surfaces.pop(k, None)
-    # Where the hand hides most of the object it holds, the object moves with the hand: frame t's hand registered
+    # Where the object is in the hand that holds it, it moves with the hand: frame t's hand registered
     # onto the hand of the last frame the object's own points fitted (the hand was not there at the start), or of
     # the last fitted frame
     carry_hand = surface_bridge.hand_carry and clip.hand_masks is not None
@@ -569,9 +574,11 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     start_points = current.seed_points
     seeded_count = len(object_uv)
     last_good = 0
-    # the hand carries the object only across a gap that would otherwise fail the clip: a short gap is interpolated
-    # better than the hand's turn, acting over the hand-object distance, carries it
-    carrying = False
+    # the hand carries the object only across a gap that would otherwise fail the clip (a short gap is interpolated
+    # better than the hand's turn, acting over the hand-object distance, carries it): first where the hand hides most
+    # of the object, then, where that still fails the clip, also where its sliver in sight lies beside the fingers
+    reaches = tuple(dict.fromkeys((0.0, surface_bridge.held_within_m))) if carry_hand else ()
+    carrying = 0  # how many of the reaches the gap has been fitted again with
     t = 1
     while t < num_frames:
         # with the clip's own masks every followed point lies on the object, so two rigid groups among them are
@@ -589,16 +596,16 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
                 predict(t, motion[last_good])
             result = _surface_bridge(surface_at, (0, last_good), motion, fitted, start_centroid, last_good, t,
                                      surface_bridge)
-            if result is None and carrying and _hidden_by_hand(frames, start_points, motion, fitted,
-                                                                 start_centroid, last_good, t):
+            if result is None and carrying and _in_hand(frames, start_points, motion, fitted, start_centroid,
+                                                        last_good, t, reaches[carrying - 1]):
                 hand = _carrying_hand(fitted_hand, frames, motion, fitted, start_centroid, last_good, surface_bridge)
                 result = _surface_bridge(hand, (anchor, last_good), motion, fitted, start_centroid, last_good, t,
                                          surface_bridge, object_points_paired=False)
         if result is None:
             if t - last_good > p.max_gap_frames:
-                if carry_hand and not carrying:
+                if carrying < len(reaches):
                     # nothing changed since last_good: the gap's frames are fitted again, now also by the hand
-                    carrying, t = True, last_good + 1
+                    carrying, t = carrying + 1, last_good + 1
                     continue
                 if last_good == 0:
                     raise StartNotLinkedError(
@@ -625,7 +632,7 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
         fitted[t] = True
         last_good = t
         if tracked[t]:
-            anchor, carrying = t, False
+            anchor, carrying = t, 0
         if predicted:
             predict(t, motion[t])
         if kept < max(p.min_object_points, p.reseed_fraction * seeded_count) and t < num_frames - 1:

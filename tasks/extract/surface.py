@@ -64,10 +64,13 @@ class SurfaceBridgeParams:
     # share of frame t's visible surface within the finest radius of the earlier one: what it shows is on the object
     min_fitness: float = 0.6
     min_constraint: float = 0.1  # directions the surface does not pin down keep the guess (a sphere's turn)
-    # Where the hand hides most of the object it holds, the object moves with the hand: frame t's hand near the
+    # Where the object is in the hand that holds it, it moves with the hand: frame t's hand near the
     # object is registered onto the hand of an earlier fitted frame (clips whose data marks the hands)
     hand_carry: bool = True
     carry_radius_m: float = 0.20  # a hand's length (an adult's is about 19 cm): the palm and fingers, not the arm
+    # where the hand hiding the object does not carry a gap that fails the clip: its points within this of the
+    # hand's pixels count as in it, the sliver in sight beside the fingers (about half a finger's width)
+    held_within_m: float = 0.01
 
 
 @dataclass(frozen=True)
