@@ -351,10 +351,10 @@ class _TrackedFit:
 
 
 def _rigid_fit(frames: _ChainFrames, seed_points: np.ndarray, uv: np.ndarray, z: np.ndarray, t: int,
-               p: PipelineParams, expected: np.ndarray | None = None) -> _TrackedFit | None:
-    """Rigid fit seed -> frame t of the given correspondences, or None when too few are explained. `expected`: the
-    step seed -> t (start-camera coordinates) at the object's last fitted velocity; where the correspondences split
-    into two rigid groups, the one moving more as expected wins (`_as_expected`)."""
+               p: PipelineParams, expected: Callable[[], np.ndarray] | None = None) -> _TrackedFit | None:
+    """Rigid fit seed -> frame t of the given correspondences, or None when too few are explained. `expected` gives
+    the step seed -> t (start-camera coordinates) at the object's last fitted velocity; where the correspondences
+    split into two rigid groups, the one moving more as expected wins (`_as_expected`)."""
     needed = max(p.min_object_points, p.min_inlier_fraction * len(uv))
     if len(uv) < p.min_object_points:
         return None
@@ -368,7 +368,7 @@ def _rigid_fit(frames: _ChainFrames, seed_points: np.ndarray, uv: np.ndarray, z:
                        current[result.inliers])
 
 
-def _as_expected(seed_points: np.ndarray, current: np.ndarray, fit: RobustFit, expected: np.ndarray,
+def _as_expected(seed_points: np.ndarray, current: np.ndarray, fit: RobustFit, expected: Callable[[], np.ndarray],
                  p: PipelineParams, needed: float, t: int) -> RobustFit:
     """Of the largest consensus `fit` and the one its rejected points make (a fit itself: at least `needed`), the one
     that moves the seed points nearer to where the expected step puts them. Tracks that slid together along a thin
@@ -377,13 +377,14 @@ def _as_expected(seed_points: np.ndarray, current: np.ndarray, fit: RobustFit, e
     other = second_consensus(seed_points, current, fit, p.rotation_inlier_m, needed, seed=t)
     if other is None:
         return fit
-    where = transform_points(expected, seed_points)
+    where = transform_points(expected(), seed_points)
     def off(f: RobustFit) -> float:
         return float(np.linalg.norm(f.apply(seed_points) - where, axis=1).mean())
     return other if off(other) < off(fit) else fit
 
 
-def _follow(frames: _ChainFrames, points: _PointSet, t: int, p: PipelineParams, expected: np.ndarray | None):
+def _follow(frames: _ChainFrames, points: _PointSet, t: int, p: PipelineParams,
+            expected: Callable[[], np.ndarray] | None):
     """(the fit of the point set's seed frame -> frame t or None, the points it used); the points the fit rejects
     are marked drifted, out of later fits. `expected`: the step seed frame -> t at the object's last fitted
     velocity (`_rigid_fit`)."""
@@ -425,6 +426,12 @@ def _velocity_guess(motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray, 
     c_a, c_b = transform_points(motion[a], centre[None])[0], transform_points(motion[b], centre[None])[0]
     rotation = Rotation.from_rotvec(turn).as_matrix()
     return rigid(rotation, c_b + step * (c_b - c_a) - rotation @ c_b)
+
+
+def _expected_step(motion: np.ndarray, fitted: np.ndarray, centre: np.ndarray, last_good: int, seed: int,
+                   t: int) -> np.ndarray:
+    """The step seed frame -> t (start-camera coordinates) at the object's last fitted velocity."""
+    return _velocity_guess(motion, fitted, centre, last_good, t) @ motion[last_good] @ np.linalg.inv(motion[seed])
 
 
 def _surface_bridge(surface_at: Callable[[int], Surface], sources: tuple[int, ...], motion: np.ndarray,
@@ -583,8 +590,8 @@ def _chained_fit(clip: ClipInput, backends: Backends, depth: np.ndarray, masks, 
     while t < num_frames:
         # with the clip's own masks every followed point lies on the object, so two rigid groups among them are
         # right and wrong tracks of it; with predicted ones the other group is as likely the hand that holds it
-        expected = None if predicted else (_velocity_guess(motion, fitted, start_centroid, last_good, t)
-                                           @ motion[last_good] @ np.linalg.inv(motion[current.start]))
+        expected = None if predicted else functools.partial(_expected_step, motion, fitted, start_centroid,
+                                                            last_good, current.start, t)
         result, kept = _follow(frames, current, t, p, expected)
         base = current.start
         if result is None:
